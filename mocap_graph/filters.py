@@ -1,0 +1,220 @@
+"""The original toolbox's two filters, reproduced exactly (DESIGN §5).
+
+Gauss-Newton filter (``estimate``), per frame k:
+
+1. prior ``P = S_{k-1} + R`` and prior mean ``x̃ = x_{k-1}`` (``x0, S0`` for the first frame);
+2. minimise ``ℓ(x) = ½ rᵀ V⁻¹ r + ½ (x - x̃)ᵀ P⁻¹ (x - x̃)`` over the rows observed at ``x̃``
+   (the observed set is fixed once per frame, so the cost is one function during the search);
+3. Gauss-Newton: ``g = P⁻¹ (x - x̃) + Jᵀ V⁻¹ r``, ``H = P⁻¹ + Jᵀ V⁻¹ J`` (data terms only in the
+   active columns), step ``-H⁻¹ g``; backtracking from scale 1, times 0.1 until the cost decreases,
+   giving up below 1e-10; at most ``max_iter`` (10) steps; stop when the decrease is below
+   ``rel_tol`` (1%) of the cost;
+4. ``S_k = H⁻¹`` at the final ``x``, ``Err = sqrt(diag S_k)``.
+
+EKF (``estimate_ekf``): one Gauss-Newton step from ``x̃`` without line search; ``S_k = H⁻¹`` at
+``x̃``; residuals, predictions and cost at the updated state with the observed rows of ``x̃``.
+
+Inactive entries (``mode`` 1 or 2) have zero Jacobian columns: no data term, so with a prior
+that does not couple them to active entries they keep their value and their variance grows by
+``R`` each frame.
+
+The per-frame loop is compiled with numba: a frame of the 61-entry hand model costs tens of
+microseconds instead of milliseconds of Python (README, "Performance").
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from .errors import OptionError
+from .kinematics import kernel_arrays
+from .model import KinematicModel
+from .priors import Priors, check_priors
+from .residuals import _residual_into, check_measurements
+
+__all__ = ["FilterConfig", "FilterOutput", "run_filter"]
+
+
+@dataclass(frozen=True)
+class FilterConfig:
+    """Options of the Gauss-Newton filter; defaults are the original's.
+
+    ``max_iter``: Gauss-Newton steps per frame (10). ``rel_tol``: stop when the cost decrease is
+    below this fraction of the cost (0.01). ``min_step``: the line search gives up below this
+    scale (1e-10). ``step_factor``: backtracking factor (0.1).
+    """
+
+    max_iter: int = 10
+    rel_tol: float = 0.01
+    min_step: float = 1e-10
+    step_factor: float = 0.1
+
+    def __post_init__(self) -> None:
+        if self.max_iter < 1:
+            raise OptionError(f"max_iter must be >= 1, got {self.max_iter}")
+        if not (0 < self.step_factor < 1):
+            raise OptionError(f"step_factor must be in (0, 1), got {self.step_factor}")
+        if self.rel_tol < 0 or self.min_step <= 0:
+            raise OptionError("rel_tol must be >= 0 and min_step > 0")
+
+
+@dataclass(frozen=True)
+class FilterOutput:
+    """Raw filter outputs, frames first: X, Err (T, nX); residual (T, nR) NaN where unobserved;
+    prediction (T, nY) for every sensor; cost (T,); S_last (nX, nX); iterations (T,) int;
+    observed (T, nR) bool (the rows fitted in each frame)."""
+
+    X: np.ndarray
+    Err: np.ndarray
+    residual: np.ndarray
+    prediction: np.ndarray
+    cost: np.ndarray
+    S_last: np.ndarray
+    iterations: np.ndarray
+    observed: np.ndarray
+
+
+@njit(cache=True)
+def _quad(a, M):
+    """½ aᵀ M a."""
+    return 0.5 * (np.ascontiguousarray(a) @ (np.ascontiguousarray(M) @ np.ascontiguousarray(a)))
+
+
+@njit(cache=True)
+def _filter_kernel(Y, x0, S0, Rn, V, active, parent, joint, axis, x_start, x_end, sens_seg,
+                   sens_type, y_start, r_start, ekf, max_iter, rel_tol, min_step, step_factor):
+    T, nY = Y.shape
+    nX = x0.size
+    nR = V.shape[0]
+    n = parent.size
+    X = np.empty((T, nX))
+    Err = np.empty((T, nX))
+    Res = np.empty((T, nR))
+    Pred = np.empty((T, nY))
+    Cost = np.empty(T)
+    Iters = np.zeros(T, dtype=np.int64)
+    Obs = np.zeros((T, nR), dtype=np.bool_)
+    # workspaces
+    p = np.empty((n, 3))
+    q = np.empty((n, 4))
+    Rw = np.empty((n, 3, 3))
+    Jp = np.zeros((n, 3, nX))
+    Jw = np.zeros((n, 3, nX))
+    r = np.empty(nR)
+    pred = np.empty(nY)
+    J = np.zeros((nR, nX))
+    inactive = np.flatnonzero(~active)
+    x_prev = x0.copy()
+    S_prev = S0.copy()
+    S = S0.copy()
+    for t in range(T):
+        y = Y[t]
+        P = S_prev + Rn
+        Pinv = np.linalg.inv(P)
+        Pinv = 0.5 * (Pinv + Pinv.T)
+        xt = x_prev.copy()
+        _residual_into(y, xt, parent, joint, axis, x_start, x_end, sens_seg, sens_type, y_start,
+                       r_start, True, r, pred, J, p, q, Rw, Jp, Jw)
+        idx = np.flatnonzero(~np.isnan(r))
+        for i in range(nR):
+            Obs[t, i] = False
+        for i in idx:
+            Obs[t, i] = True
+        if idx.size > 0:
+            Vinv = np.linalg.inv(V[idx][:, idx])
+        else:  # nothing observed in this frame: the prior alone
+            Vinv = np.zeros((0, 0))
+        for c in inactive:
+            J[:, c] = 0.0
+        Jo = J[idx]
+        ro = r[idx]
+        if ekf:
+            JtV = np.ascontiguousarray(Jo.T) @ Vinv
+            H = Pinv + JtV @ Jo
+            S = np.linalg.inv(H)
+            x = xt - S @ (JtV @ ro)
+            _residual_into(y, x, parent, joint, axis, x_start, x_end, sens_seg, sens_type,
+                           y_start, r_start, False, r, pred, J, p, q, Rw, Jp, Jw)
+            ro = r[idx].copy()
+            d = x - xt
+            c = _quad(ro, Vinv) + _quad(d, Pinv)
+            Iters[t] = 1
+        else:
+            x = xt.copy()
+            c = _quad(ro, Vinv)
+            it = 0
+            while it < max_iter:
+                JtV = np.ascontiguousarray(Jo.T) @ Vinv
+                g = Pinv @ (x - xt) + JtV @ ro
+                H = Pinv + JtV @ Jo
+                dx = -np.linalg.solve(H, g)
+                s = 1.0
+                accepted = False
+                cn = c
+                while s >= min_step:
+                    xn = x + s * dx
+                    _residual_into(y, xn, parent, joint, axis, x_start, x_end, sens_seg,
+                                   sens_type, y_start, r_start, False, r, pred, J, p, q, Rw,
+                                   Jp, Jw)
+                    rn = r[idx]
+                    cn = _quad(rn, Vinv) + _quad(xn - xt, Pinv)
+                    if cn < c:
+                        accepted = True
+                        break
+                    s *= step_factor
+                if not accepted:
+                    break
+                it += 1
+                dec = c - cn
+                x = xn
+                c = cn
+                _residual_into(y, x, parent, joint, axis, x_start, x_end, sens_seg, sens_type,
+                               y_start, r_start, True, r, pred, J, p, q, Rw, Jp, Jw)
+                for cc in inactive:
+                    J[:, cc] = 0.0
+                Jo = J[idx]
+                ro = r[idx]
+                if dec < rel_tol * c:
+                    break
+            Iters[t] = it
+            # covariance at the final x (J, r, pred are already those of x)
+            _residual_into(y, x, parent, joint, axis, x_start, x_end, sens_seg, sens_type,
+                           y_start, r_start, True, r, pred, J, p, q, Rw, Jp, Jw)
+            for cc in inactive:
+                J[:, cc] = 0.0
+            Jo = J[idx]
+            H = Pinv + np.ascontiguousarray(Jo.T) @ Vinv @ Jo
+            S = np.linalg.inv(H)
+        S = 0.5 * (S + S.T)
+        X[t] = x
+        for i in range(nX):
+            Err[t, i] = np.sqrt(max(S[i, i], 0.0))
+        for i in range(nR):
+            Res[t, i] = r[i] if Obs[t, i] else np.nan
+        Pred[t] = pred
+        Cost[t] = c
+        x_prev = x
+        S_prev = S
+    return X, Err, Res, Pred, Cost, S, Iters, Obs
+
+
+def run_filter(model: KinematicModel, Y, priors: Priors, *, mode: int = 3, ekf: bool = False,
+               config: FilterConfig | None = None) -> FilterOutput:
+    """Run the Gauss-Newton filter (``ekf=False``) or the EKF on measurements ``Y`` (T, nY).
+
+    ``mode``: 1 time-varying entries only, 2 constants only, 3 both (inactive entries keep their
+    value from ``x0``).
+    """
+    cfg = config or FilterConfig()
+    Y = check_measurements(model, Y)
+    pr = check_priors(model, priors)
+    active = model.active_mask(mode)
+    k = kernel_arrays(model)
+    X, Err, Res, Pred, Cost, S, Iters, Obs = _filter_kernel(
+        Y, pr.x0, pr.S0, pr.R, pr.V, active, k.parent, k.joint, k.axis, k.x_start, k.x_end,
+        k.sensor_segments, k.sensor_type, k.y_start, k.r_start, bool(ekf), int(cfg.max_iter),
+        float(cfg.rel_tol), float(cfg.min_step), float(cfg.step_factor))
+    return FilterOutput(X, Err, Res, Pred, Cost, S, Iters, Obs)

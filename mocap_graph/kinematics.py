@@ -1,0 +1,334 @@
+"""Forward kinematics of the segment tree and its analytic Jacobians.
+
+For segment ``k`` with parent ``a`` (parent frame ``p_a``, ``R_a``, ``q_a``), DESIGN §1:
+
+=============  ==========================================  ===================
+joint          child frame                                 parameters
+=============  ==========================================  ===================
+slide S        ``p_k = p_a + R_a (d e_axis)``, ``q_k = q_a``   ``d``
+translation T  ``p_k = p_a + R_a t``, ``q_k = q_a``             ``t`` (3)
+hinge H        ``q_k = q_a ⊗ quat(θ e_axis)``, ``p_k = p_a``   ``θ``
+rotation R     ``q_k = q_a ⊗ quat(v)``, ``p_k = p_a``           ``v`` (3), angle-axis
+=============  ==========================================  ===================
+
+Jacobians are propagated down the tree in the world frame: ``Jp_k = ∂p_k/∂x`` (3 x nX) and the
+angular Jacobian ``Jw_k`` (3 x nX) with ``dR_k = [Jw_k dx]_× R_k``:
+
+- S/T:  ``Jp_k = Jp_a + Jw_a × u`` (column-wise cross, ``u = R_a t``) ``+ R_a ∂t/∂x``;
+  ``Jw_k = Jw_a``.
+- H:    ``Jw_k = Jw_a + R_a e_axis`` in column θ; ``Jp_k = Jp_a``.
+- R:    ``Jw_k = Jw_a + R_a J_l(v)`` in columns v, with the SO(3) left Jacobian
+  ``J_l(v) = I + (1 - cos φ)/φ² [v]_× + (φ - sin φ)/φ³ [v]_×²``, ``φ = |v|``;
+  ``Jp_k = Jp_a``.
+
+Segment ``k`` depends only on entries of its ancestors, which come earlier in the state, so
+column loops stop at the end of segment ``k``'s own entries.
+
+The kernels are compiled with numba (``cache=True``: the first call in a new environment
+compiles for a few seconds, later runs load from the cache).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from .errors import DataShapeError
+from .model import KinematicModel
+
+__all__ = ["Pose", "forward_kinematics", "quat_multiply", "quat_conjugate",
+           "rotvec_to_quat", "quat_to_rotmat"]
+
+
+# --------------------------------------------------------------------------- quaternion helpers
+@njit(cache=True, inline="always")
+def _qmul(a, b):
+    """Hamilton product a ⊗ b of scalar-first quaternions."""
+    out = np.empty(4)
+    out[0] = a[0] * b[0] - a[1] * b[1] - a[2] * b[2] - a[3] * b[3]
+    out[1] = a[0] * b[1] + a[1] * b[0] + a[2] * b[3] - a[3] * b[2]
+    out[2] = a[0] * b[2] - a[1] * b[3] + a[2] * b[0] + a[3] * b[1]
+    out[3] = a[0] * b[3] + a[1] * b[2] - a[2] * b[1] + a[3] * b[0]
+    return out
+
+
+@njit(cache=True, inline="always")
+def _qrot(q, R):
+    """Rotation matrix of unit quaternion q, written into R (3 x 3)."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    R[0, 0] = 1.0 - 2.0 * (y * y + z * z)
+    R[0, 1] = 2.0 * (x * y - w * z)
+    R[0, 2] = 2.0 * (x * z + w * y)
+    R[1, 0] = 2.0 * (x * y + w * z)
+    R[1, 1] = 1.0 - 2.0 * (x * x + z * z)
+    R[1, 2] = 2.0 * (y * z - w * x)
+    R[2, 0] = 2.0 * (x * z - w * y)
+    R[2, 1] = 2.0 * (y * z + w * x)
+    R[2, 2] = 1.0 - 2.0 * (x * x + y * y)
+
+
+@njit(cache=True, inline="always")
+def _rotvec_quat(v0, v1, v2):
+    """quat(v) = [cos(φ/2), sin(φ/2) v/φ], φ = |v|; series below φ = 1e-4 (error < 1e-17)."""
+    phi2 = v0 * v0 + v1 * v1 + v2 * v2
+    phi = np.sqrt(phi2)
+    out = np.empty(4)
+    if phi < 1e-4:
+        s = 0.5 - phi2 / 48.0
+        out[0] = 1.0 - phi2 / 8.0
+    else:
+        s = np.sin(0.5 * phi) / phi
+        out[0] = np.cos(0.5 * phi)
+    out[1] = s * v0
+    out[2] = s * v1
+    out[3] = s * v2
+    return out
+
+
+@njit(cache=True, inline="always")
+def _left_jacobian(v0, v1, v2, Jl):
+    """SO(3) left Jacobian J_l(v) = I + a [v]_× + b [v]_×², written into Jl (3 x 3)."""
+    phi2 = v0 * v0 + v1 * v1 + v2 * v2
+    if phi2 < 1e-8:
+        a = 0.5 - phi2 / 24.0
+        b = 1.0 / 6.0 - phi2 / 120.0
+    else:
+        phi = np.sqrt(phi2)
+        a = (1.0 - np.cos(phi)) / phi2
+        b = (phi - np.sin(phi)) / (phi2 * phi)
+    # [v]_x and [v]_x^2 = v v^T - |v|^2 I
+    Jl[0, 0] = 1.0 + b * (v0 * v0 - phi2)
+    Jl[1, 1] = 1.0 + b * (v1 * v1 - phi2)
+    Jl[2, 2] = 1.0 + b * (v2 * v2 - phi2)
+    Jl[0, 1] = -a * v2 + b * v0 * v1
+    Jl[1, 0] = a * v2 + b * v0 * v1
+    Jl[0, 2] = a * v1 + b * v0 * v2
+    Jl[2, 0] = -a * v1 + b * v0 * v2
+    Jl[1, 2] = -a * v0 + b * v1 * v2
+    Jl[2, 1] = a * v0 + b * v1 * v2
+
+
+# --------------------------------------------------------------------------- the tree recursion
+@njit(cache=True)
+def _forward(x, parent, joint, axis, x_start, x_end, with_jac, p, q, R, Jp, Jw):
+    """Fill p (N,3), q (N,4), R (N,3,3) and, if with_jac, Jp, Jw (N,3,nX) for one state x.
+
+    Only columns < x_end[k] of segment k are written (the others are zero by construction: a
+    segment depends only on its ancestors' entries), so buffers can be reused between calls
+    provided they were zero once.
+    """
+    n = parent.size
+    p[0, :] = 0.0
+    q[0, :] = 0.0
+    q[0, 0] = 1.0
+    R[0, :, :] = 0.0
+    for i in range(3):
+        R[0, i, i] = 1.0
+    Jl = np.empty((3, 3))
+    for k in range(1, n):
+        a = parent[k]
+        jt = joint[k]
+        i0 = x_start[k]
+        ncol = x_end[k]
+        if jt == 1 or jt == 2:
+            # translational joint: u = R_a t
+            u0 = 0.0
+            u1 = 0.0
+            u2 = 0.0
+            if jt == 1:
+                ax = axis[k]
+                d = x[i0]
+                u0 = R[a, 0, ax] * d
+                u1 = R[a, 1, ax] * d
+                u2 = R[a, 2, ax] * d
+            else:
+                for j in range(3):
+                    t = x[i0 + j]
+                    u0 += R[a, 0, j] * t
+                    u1 += R[a, 1, j] * t
+                    u2 += R[a, 2, j] * t
+            p[k, 0] = p[a, 0] + u0
+            p[k, 1] = p[a, 1] + u1
+            p[k, 2] = p[a, 2] + u2
+            q[k, :] = q[a, :]
+            R[k, :, :] = R[a, :, :]
+            if with_jac:
+                for c in range(x_end[a]):
+                    w0 = Jw[a, 0, c]
+                    w1 = Jw[a, 1, c]
+                    w2 = Jw[a, 2, c]
+                    Jw[k, 0, c] = w0
+                    Jw[k, 1, c] = w1
+                    Jw[k, 2, c] = w2
+                    # Jw_a x u
+                    Jp[k, 0, c] = Jp[a, 0, c] + w1 * u2 - w2 * u1
+                    Jp[k, 1, c] = Jp[a, 1, c] + w2 * u0 - w0 * u2
+                    Jp[k, 2, c] = Jp[a, 2, c] + w0 * u1 - w1 * u0
+                for c in range(x_end[a], ncol):
+                    for r_ in range(3):
+                        Jp[k, r_, c] = 0.0
+                        Jw[k, r_, c] = 0.0
+                if jt == 1:
+                    for r_ in range(3):
+                        Jp[k, r_, i0] += R[a, r_, axis[k]]
+                else:
+                    for r_ in range(3):
+                        for j in range(3):
+                            Jp[k, r_, i0 + j] += R[a, r_, j]
+        else:
+            # rotational joint
+            if jt == 3:
+                h = 0.5 * x[i0]
+                dq = np.zeros(4)
+                dq[0] = np.cos(h)
+                dq[1 + axis[k]] = np.sin(h)
+            else:
+                dq = _rotvec_quat(x[i0], x[i0 + 1], x[i0 + 2])
+            q[k, :] = _qmul(q[a], dq)
+            _qrot(q[k], R[k])
+            p[k, :] = p[a, :]
+            if with_jac:
+                for c in range(x_end[a]):
+                    for r_ in range(3):
+                        Jp[k, r_, c] = Jp[a, r_, c]
+                        Jw[k, r_, c] = Jw[a, r_, c]
+                for c in range(x_end[a], ncol):
+                    for r_ in range(3):
+                        Jp[k, r_, c] = 0.0
+                        Jw[k, r_, c] = 0.0
+                if jt == 3:
+                    for r_ in range(3):
+                        Jw[k, r_, i0] += R[a, r_, axis[k]]
+                else:
+                    _left_jacobian(x[i0], x[i0 + 1], x[i0 + 2], Jl)
+                    for r_ in range(3):
+                        for j in range(3):
+                            s = 0.0
+                            for m in range(3):
+                                s += R[a, r_, m] * Jl[m, j]
+                            Jw[k, r_, i0 + j] += s
+    return ncol
+
+
+@njit(cache=True)
+def _forward_batch(X, parent, joint, axis, x_start, x_end):
+    """Positions (T,N,3) and quaternions (T,N,4) for states X (T,nX); no Jacobians."""
+    T = X.shape[0]
+    n = parent.size
+    P = np.empty((T, n, 3))
+    Q = np.empty((T, n, 4))
+    R = np.empty((n, 3, 3))
+    dummy = np.zeros((n, 3, 0))
+    for t in range(T):
+        _forward(X[t], parent, joint, axis, x_start, x_end, False, P[t], Q[t], R, dummy, dummy)
+    return P, Q
+
+
+@dataclass(frozen=True)
+class Pose:
+    """World-frame poses of every segment: ``p_world_segment`` (T, N, 3), ``q_world_segment`` (T, N, 4)."""
+
+    p_world_segment: np.ndarray
+    q_world_segment: np.ndarray
+
+
+def forward_kinematics(model: KinematicModel, X) -> Pose:
+    """Poses of all segments for states ``X`` of shape (nX,) or (T, nX).
+
+    Returns a :class:`Pose` whose arrays have a leading frame axis (T = 1 for a single state).
+    """
+    X = np.asarray(X, dtype=float)
+    if X.ndim == 1:
+        X = X[None, :]
+    if X.ndim != 2 or X.shape[1] != model.nX:
+        raise DataShapeError(f"states must have {model.nX} entries per frame (model nX), got shape {X.shape}")
+    k = kernel_arrays(model)
+    P, Q = _forward_batch(np.ascontiguousarray(X), k.parent, k.joint, k.axis, k.x_start, k.x_end)
+    return Pose(P, Q)
+
+
+@dataclass(frozen=True)
+class KernelArrays:
+    """The model's integer arrays, contiguous int64, as the numba kernels take them."""
+
+    parent: np.ndarray
+    joint: np.ndarray
+    axis: np.ndarray
+    x_start: np.ndarray
+    x_end: np.ndarray  #: one past the last state column segment k depends on
+    sensor_segments: np.ndarray
+    sensor_type: np.ndarray
+    y_start: np.ndarray
+    r_start: np.ndarray
+    nY: int
+    nR: int
+
+
+_KERNEL_CACHE: dict[int, tuple[KinematicModel, KernelArrays]] = {}
+
+
+def kernel_arrays(model: KinematicModel) -> KernelArrays:
+    """Kernel arrays of ``model``, computed once per model object."""
+    hit = _KERNEL_CACHE.get(id(model))
+    if hit is not None and hit[0] is model:
+        return hit[1]
+    i64 = lambda a: np.ascontiguousarray(np.asarray(a, dtype=np.int64))  # noqa: E731
+    x_end = np.zeros(model.n_segments, dtype=np.int64)
+    for k in range(1, model.n_segments):
+        # ancestors come first, so the largest column segment k depends on is its own last one;
+        # segments without parameters inherit their parent's extent.
+        own = model.x_start[k] + model.x_size[k]
+        x_end[k] = max(own, x_end[model.parent[k]])
+    ka = KernelArrays(
+        parent=i64(model.parent), joint=i64(model.joint), axis=i64(model.axis),
+        x_start=i64(model.x_start), x_end=x_end,
+        sensor_segments=i64(model.sensor_segments),
+        sensor_type=i64(model.sensor[model.sensor_segments]) if model.n_sensors else np.zeros(0, np.int64),
+        y_start=i64(model.y_start), r_start=i64(model.r_start), nY=model.nY, nR=model.nR,
+    )
+    if len(_KERNEL_CACHE) > 64:
+        _KERNEL_CACHE.clear()
+    _KERNEL_CACHE[id(model)] = (model, ka)
+    return ka
+
+
+# --------------------------------------------------------------------------- plain-numpy helpers
+def quat_multiply(a, b) -> np.ndarray:
+    """Hamilton product of scalar-first quaternions, broadcasting over leading axes."""
+    a = np.asarray(a, float)
+    b = np.asarray(b, float)
+    w1, x1, y1, z1 = np.moveaxis(a, -1, 0)
+    w2, x2, y2, z2 = np.moveaxis(b, -1, 0)
+    return np.stack([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+                     w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+                     w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+                     w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2], axis=-1)
+
+
+def quat_conjugate(q) -> np.ndarray:
+    q = np.array(q, dtype=float)
+    q[..., 1:] *= -1.0
+    return q
+
+
+def rotvec_to_quat(v) -> np.ndarray:
+    """quat(v) for angle-axis vectors v (..., 3)."""
+    v = np.asarray(v, float)
+    phi = np.linalg.norm(v, axis=-1, keepdims=True)
+    small = phi < 1e-4
+    s = np.where(small, 0.5 - phi**2 / 48.0, np.sin(0.5 * phi) / np.where(small, 1.0, phi))
+    w = np.where(small, 1.0 - phi**2 / 8.0, np.cos(0.5 * phi))
+    return np.concatenate([w, s * v], axis=-1)
+
+
+def quat_to_rotmat(q) -> np.ndarray:
+    """Rotation matrices (..., 3, 3) of unit quaternions (..., 4)."""
+    q = np.asarray(q, float)
+    w, x, y, z = np.moveaxis(q, -1, 0)
+    return np.stack([
+        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+    ], -2)

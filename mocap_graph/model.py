@@ -1,0 +1,422 @@
+"""The kinematic model: a tree of segments, its joints and sensors, and the named layouts.
+
+A :class:`KinematicModel` is immutable and validated once at construction. It holds
+
+- the tree (0-based ``parent`` index per segment, ``-1`` for the root),
+- per segment: joint type, axis (0, 1, 2 for x, y, z; ``-1`` where it does not apply),
+  category (time-varying or constant) and sensor type,
+- the state layout: entries in segment order, each joint's parameters in place
+  (slide 1, translation 3, hinge 1, rotation 3), every entry named
+  (``"elbow.angle"``, ``"marker_07.offset.y"``), typed (1 time-varying, 2 constant) and
+  of a spatial kind (1 translational, 2 rotational),
+- the measurement layout ``y`` (position 3 rows, quaternion 4, goniometer 1) and the residual
+  layout ``r`` (position 3, quaternion 3, goniometer 1), sensors in segment order.
+
+Two constructors: :meth:`KinematicModel.from_segment_matrix` takes the original toolbox's N x 5
+matrix ``[parent, joint type, sensor type, axis, category]`` with 1-based parents, and
+:meth:`KinematicModel.from_segments` takes a named description (:class:`Segment`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import IntEnum
+from typing import Iterable, Sequence
+
+import numpy as np
+
+from .errors import ModelError
+
+__all__ = [
+    "JointType",
+    "SensorType",
+    "Category",
+    "Segment",
+    "KinematicModel",
+    "MODE_TIME_VARYING",
+    "MODE_CONSTANT",
+    "MODE_BOTH",
+]
+
+
+class JointType(IntEnum):
+    """Joint codes of the seed (DESIGN §1)."""
+
+    ROOT = 0
+    SLIDE = 1  #: 1 parameter: distance along the parent's axis
+    TRANSLATION = 2  #: 3 parameters: vector in the parent frame
+    HINGE = 3  #: 1 parameter: angle (rad) about the parent's axis
+    ROTATION = 4  #: 3 parameters: angle-axis vector (rad), updated additively
+
+
+class SensorType(IntEnum):
+    """Sensor codes of the seed; they reuse the joint codes."""
+
+    NONE = 0
+    POSITION = 2  #: 3D position of the segment's origin, world frame
+    GONIOMETER = 3  #: the hinge angle of the segment's own joint
+    QUATERNION = 4  #: the segment's orientation, unit quaternion [w, x, y, z]
+
+
+class Category(IntEnum):
+    """Whether a joint's parameters change from frame to frame."""
+
+    TIME_VARYING = 1
+    CONSTANT = 2
+
+
+#: ``mode`` bit masks: which categories are estimated (DESIGN §2).
+MODE_TIME_VARYING = 1
+MODE_CONSTANT = 2
+MODE_BOTH = 3
+
+JOINT_SIZE = {JointType.ROOT: 0, JointType.SLIDE: 1, JointType.TRANSLATION: 3,
+              JointType.HINGE: 1, JointType.ROTATION: 3}
+SENSOR_Y_SIZE = {SensorType.NONE: 0, SensorType.POSITION: 3, SensorType.GONIOMETER: 1,
+                 SensorType.QUATERNION: 4}
+SENSOR_R_SIZE = {SensorType.NONE: 0, SensorType.POSITION: 3, SensorType.GONIOMETER: 1,
+                 SensorType.QUATERNION: 3}
+_AXIS_NAMES = "xyz"
+_JOINT_PARAM_NAMES = {
+    JointType.SLIDE: ("length",),
+    JointType.TRANSLATION: ("offset.x", "offset.y", "offset.z"),
+    JointType.HINGE: ("angle",),
+    JointType.ROTATION: ("rotvec.x", "rotvec.y", "rotvec.z"),
+}
+_SENSOR_COMPONENTS = {
+    SensorType.POSITION: ("x", "y", "z"),
+    SensorType.QUATERNION: ("w", "x", "y", "z"),
+    SensorType.GONIOMETER: ("angle",),
+}
+_RESIDUAL_COMPONENTS = {
+    SensorType.POSITION: ("x", "y", "z"),
+    SensorType.QUATERNION: ("x", "y", "z"),
+    SensorType.GONIOMETER: ("angle",),
+}
+
+
+def _parse_axis(axis: int | str | None) -> int:
+    """0-based axis from 'x'/'y'/'z', 1/2/3 (seed codes) is not accepted here; None -> -1."""
+    if axis is None:
+        return -1
+    if isinstance(axis, str):
+        if axis.lower() not in ("x", "y", "z"):
+            raise ModelError(f"axis must be 'x', 'y' or 'z', got {axis!r}")
+        return "xyz".index(axis.lower())
+    raise ModelError(f"axis must be 'x', 'y', 'z' or None, got {axis!r}")
+
+
+@dataclass(frozen=True)
+class Segment:
+    """A named segment of the tree: the joint that connects it to its parent, and its sensor.
+
+    ``axis`` is ``'x'``, ``'y'`` or ``'z'`` of the parent frame (slide and hinge only).
+    ``category`` is ``'time-varying'`` or ``'constant'`` (or the :class:`Category` value).
+    """
+
+    name: str
+    parent: str | None
+    joint: JointType | str | int = JointType.ROOT
+    axis: str | None = None
+    category: Category | str | int = Category.TIME_VARYING
+    sensor: SensorType | str | int = SensorType.NONE
+
+
+def _coerce_enum(enum_type: type[IntEnum], value, what: str, name: str) -> IntEnum:
+    if isinstance(value, enum_type):
+        return value
+    if isinstance(value, str):
+        key = value.strip().upper().replace("-", "_").replace(" ", "_")
+        try:
+            return enum_type[key]
+        except KeyError:
+            choices = ", ".join(m.name.lower().replace("_", "-") for m in enum_type)
+            raise ModelError(f"segment {name!r}: unknown {what} {value!r} (one of: {choices})")
+    try:
+        return enum_type(int(value))
+    except (ValueError, TypeError):
+        raise ModelError(f"segment {name!r}: unknown {what} code {value!r}")
+
+
+@dataclass(frozen=True, eq=False)
+class KinematicModel:
+    """Immutable kinematic tree with its state, measurement and residual layouts.
+
+    Build it with :meth:`from_segment_matrix` or :meth:`from_segments`; the fields below are
+    computed there. Arrays are read-only; indices are 0-based.
+    """
+
+    names: tuple[str, ...]
+    parent: np.ndarray  #: (N,) int, -1 for the root
+    joint: np.ndarray  #: (N,) int, JointType codes
+    sensor: np.ndarray  #: (N,) int, SensorType codes
+    axis: np.ndarray  #: (N,) int, 0..2 or -1
+    category: np.ndarray  #: (N,) int, Category codes (0 for the root)
+    # state layout
+    x_start: np.ndarray = field(repr=False)  #: (N,) first state index of each segment's joint
+    x_size: np.ndarray = field(repr=False)  #: (N,) number of state entries of each joint
+    state_names: tuple[str, ...] = field(repr=False)
+    state_type: np.ndarray = field(repr=False)  #: (nX,) 1 time-varying, 2 constant
+    state_spatial: np.ndarray = field(repr=False)  #: (nX,) 1 translational, 2 rotational
+    # measurement / residual layouts
+    sensor_segments: np.ndarray = field(repr=False)  #: (nS,) segment index of each sensor
+    y_start: np.ndarray = field(repr=False)  #: (nS,) first row of each sensor in y
+    r_start: np.ndarray = field(repr=False)  #: (nS,) first row of each sensor in r
+    measurement_names: tuple[str, ...] = field(repr=False)
+    residual_names: tuple[str, ...] = field(repr=False)
+    residual_sensor: np.ndarray = field(repr=False)  #: (nR,) sensor index of each residual row
+    residual_spatial: np.ndarray = field(repr=False)  #: (nR,) 1 position row, 2 angular row
+
+    # ------------------------------------------------------------------ sizes
+    @property
+    def n_segments(self) -> int:
+        return len(self.names)
+
+    @property
+    def nX(self) -> int:
+        """Number of state entries."""
+        return int(self.state_type.size)
+
+    @property
+    def nP(self) -> int:
+        """Number of time-varying state entries."""
+        return int(np.count_nonzero(self.state_type == Category.TIME_VARYING))
+
+    @property
+    def nW(self) -> int:
+        """Number of constant state entries."""
+        return int(np.count_nonzero(self.state_type == Category.CONSTANT))
+
+    @property
+    def nY(self) -> int:
+        """Number of measurement rows."""
+        return len(self.measurement_names)
+
+    @property
+    def nR(self) -> int:
+        """Number of residual rows."""
+        return len(self.residual_names)
+
+    @property
+    def n_sensors(self) -> int:
+        return int(self.sensor_segments.size)
+
+    @property
+    def time_varying_indices(self) -> np.ndarray:
+        """0-based state indices of the time-varying entries, in state order."""
+        return np.flatnonzero(self.state_type == Category.TIME_VARYING)
+
+    @property
+    def constant_indices(self) -> np.ndarray:
+        """0-based state indices of the constant entries, in state order."""
+        return np.flatnonzero(self.state_type == Category.CONSTANT)
+
+    def active_mask(self, mode: int) -> np.ndarray:
+        """(nX,) bool: entries whose category bit is set in ``mode`` (1, 2 or 3)."""
+        mode = int(mode)
+        if mode not in (1, 2, 3):
+            raise ModelError(f"mode must be 1 (time-varying), 2 (constant) or 3 (both), got {mode}")
+        return (self.state_type & mode) != 0
+
+    def state_index(self, name: str) -> int:
+        """0-based index of the state entry called ``name``."""
+        try:
+            return self.state_names.index(name)
+        except ValueError:
+            raise KeyError(f"no state entry named {name!r}; entries are e.g. {self.state_names[:4]}")
+
+    def sensor_names(self) -> tuple[str, ...]:
+        return tuple(self.names[s] for s in self.sensor_segments)
+
+    def sensor_y_rows(self, i: int) -> slice:
+        s = int(self.sensor_segments[i])
+        return slice(int(self.y_start[i]), int(self.y_start[i]) + SENSOR_Y_SIZE[SensorType(self.sensor[s])])
+
+    def sensor_r_rows(self, i: int) -> slice:
+        s = int(self.sensor_segments[i])
+        return slice(int(self.r_start[i]), int(self.r_start[i]) + SENSOR_R_SIZE[SensorType(self.sensor[s])])
+
+    def segment_index(self, name: str) -> int:
+        try:
+            return self.names.index(name)
+        except ValueError:
+            raise KeyError(f"no segment named {name!r}")
+
+    def to_segment_matrix(self) -> np.ndarray:
+        """The seed's N x 5 matrix ``[parent (1-based), joint, sensor, axis (1-based), category]``."""
+        m = np.zeros((self.n_segments, 5), dtype=int)
+        m[:, 0] = self.parent + 1
+        m[:, 1] = self.joint
+        m[:, 2] = self.sensor
+        m[:, 3] = np.where(self.axis >= 0, self.axis + 1, 0)
+        m[:, 4] = self.category
+        return m
+
+    def __repr__(self) -> str:
+        return (f"KinematicModel({self.n_segments} segments, nX={self.nX} "
+                f"(nP={self.nP}, nW={self.nW}), {self.n_sensors} sensors, nY={self.nY}, nR={self.nR})")
+
+    def describe(self) -> str:
+        """A table of segments: name, parent, joint, axis, category, sensor, state entries."""
+        lines = [f"{'#':>3} {'segment':<18} {'parent':<18} {'joint':<11} {'axis':<4} "
+                 f"{'category':<12} {'sensor':<10} state"]
+        for k, name in enumerate(self.names):
+            par = self.names[self.parent[k]] if self.parent[k] >= 0 else "-"
+            j = JointType(self.joint[k]).name.lower()
+            ax = _AXIS_NAMES[self.axis[k]] if self.axis[k] >= 0 else "-"
+            cat = Category(self.category[k]).name.lower().replace("_", "-") if k else "-"
+            sen = SensorType(self.sensor[k]).name.lower()
+            st = (f"{self.x_start[k]}..{self.x_start[k] + self.x_size[k] - 1}"
+                  if self.x_size[k] else "-")
+            lines.append(f"{k:>3} {name:<18} {par:<18} {j:<11} {ax:<4} {cat:<12} {sen:<10} {st}")
+        return "\n".join(lines)
+
+    # ---------------------------------------------------------------- builders
+    @classmethod
+    def from_segment_matrix(cls, segment, names: Sequence[str] | None = None) -> "KinematicModel":
+        """Build from the seed's N x 5 matrix (1-based parents, axis codes 1..3).
+
+        Row k is ``[parent, joint type, sensor type, axis, category]``; row 1 is the root
+        ``0 0 0 0 0``; every other row's parent is an earlier row. Rows are reported 1-based in
+        errors, as a Matlab user numbers them.
+        """
+        arr = np.asarray(segment)
+        if arr.ndim != 2 or arr.shape[1] != 5:
+            raise ModelError(f"segment matrix must be N x 5, got shape {arr.shape}")
+        if arr.shape[0] < 1:
+            raise ModelError("segment matrix has no rows; row 1 must be the root 0 0 0 0 0")
+        if not np.all(np.isfinite(arr)) or not np.all(np.asarray(arr, float) == np.round(np.asarray(arr, float))):
+            bad = np.argwhere(~np.isfinite(arr) | (np.asarray(arr, float) != np.round(np.nan_to_num(np.asarray(arr, float)))))
+            r, c = bad[0]
+            raise ModelError(f"segment row {r + 1}, column {c + 1}: entries must be integers, got {arr[r, c]!r}")
+        m = np.asarray(np.round(arr), dtype=int)
+        n = m.shape[0]
+        if names is None:
+            names = ["root"] + [f"seg{k + 1}" for k in range(1, n)]
+        names = list(names)
+        if len(names) != n:
+            raise ModelError(f"names has {len(names)} entries, the segment matrix has {n} rows")
+        if np.any(m[0] != 0):
+            raise ModelError(f"segment row 1 must be the root 0 0 0 0 0, got {m[0].tolist()}")
+        for k in range(1, n):
+            p = m[k, 0]
+            if not (1 <= p <= k):
+                raise ModelError(f"segment row {k + 1}: parent {p} must be an earlier row (1..{k})")
+        axis = np.where(m[:, 3] > 0, m[:, 3] - 1, -1)
+        for k in range(1, n):
+            if m[k, 3] not in (0, 1, 2, 3):
+                raise ModelError(f"segment row {k + 1}: axis {m[k, 3]} must be 1, 2 or 3 (x, y, z) or 0")
+        return cls._build(names, m[:, 0] - 1, m[:, 1], m[:, 2], axis, m[:, 4], row_offset=1)
+
+    @classmethod
+    def from_segments(cls, segments: Iterable[Segment]) -> "KinematicModel":
+        """Build from named segments; the first must be the root (``parent=None``)."""
+        segs = list(segments)
+        if not segs:
+            raise ModelError("no segments given; the first must be the root")
+        names = [s.name for s in segs]
+        seen: dict[str, int] = {}
+        parent, joint, sensor, axis, category = [], [], [], [], []
+        for k, s in enumerate(segs):
+            if not isinstance(s.name, str) or not s.name:
+                raise ModelError(f"segment {k}: name must be a non-empty string, got {s.name!r}")
+            if s.name in seen:
+                raise ModelError(f"segment {k} ({s.name!r}): name already used by segment {seen[s.name]}")
+            if k == 0:
+                if s.parent is not None:
+                    raise ModelError(f"segment 0 ({s.name!r}) is the root: its parent must be None, got {s.parent!r}")
+                parent.append(-1)
+                joint.append(0)
+                sensor.append(int(_coerce_enum(SensorType, s.sensor, "sensor", s.name)))
+                axis.append(-1)
+                category.append(0)
+            else:
+                if s.parent is None:
+                    raise ModelError(f"segment {k} ({s.name!r}): only the first segment may be the root (parent=None)")
+                if s.parent not in seen:
+                    where = "a later segment" if s.parent in names else "no segment"
+                    raise ModelError(f"segment {k} ({s.name!r}): parent {s.parent!r} must be an earlier segment; it is {where}")
+                parent.append(seen[s.parent])
+                joint.append(int(_coerce_enum(JointType, s.joint, "joint", s.name)))
+                sensor.append(int(_coerce_enum(SensorType, s.sensor, "sensor", s.name)))
+                axis.append(_parse_axis(s.axis) if s.axis is not None else -1)
+                category.append(int(_coerce_enum(Category, s.category, "category", s.name)))
+            seen[s.name] = k
+        return cls._build(names, np.array(parent), np.array(joint), np.array(sensor),
+                          np.array(axis), np.array(category), row_offset=0)
+
+    @classmethod
+    def _build(cls, names, parent, joint, sensor, axis, category, row_offset: int) -> "KinematicModel":
+        """Validate the per-segment arrays and compute all layouts.
+
+        ``row_offset`` is 1 when the rows are reported as matrix rows (1-based), 0 for named
+        descriptions (the segment's name is reported as well).
+        """
+        n = len(names)
+
+        def where(k: int) -> str:
+            return f"segment row {k + 1}" if row_offset else f"segment {k} ({names[k]!r})"
+
+        if sensor[0] != 0:
+            raise ModelError(f"{where(0)}: the root cannot carry a sensor (sensor type {sensor[0]})")
+        x_start = np.zeros(n, dtype=int)
+        x_size = np.zeros(n, dtype=int)
+        state_names: list[str] = []
+        state_type: list[int] = []
+        state_spatial: list[int] = []
+        sensor_segments: list[int] = []
+        y_start: list[int] = []
+        r_start: list[int] = []
+        meas_names: list[str] = []
+        res_names: list[str] = []
+        res_sensor: list[int] = []
+        res_spatial: list[int] = []
+        ny = nr = 0
+        for k in range(1, n):
+            jt, st, ax, cat = int(joint[k]), int(sensor[k]), int(axis[k]), int(category[k])
+            if jt not in (1, 2, 3, 4):
+                raise ModelError(f"{where(k)}: unknown joint type {jt} (1 slide, 2 translation, 3 hinge, 4 rotation)")
+            if st not in (0, 2, 3, 4):
+                raise ModelError(f"{where(k)}: unknown sensor type {st} (0 none, 2 position, 3 goniometer, 4 quaternion)")
+            if cat not in (1, 2):
+                raise ModelError(f"{where(k)}: unknown category {cat} (1 time-varying, 2 constant)")
+            if jt in (JointType.SLIDE, JointType.HINGE) and ax not in (0, 1, 2):
+                raise ModelError(f"{where(k)}: a {JointType(jt).name.lower()} joint needs an axis (1, 2 or 3 / 'x', 'y', 'z'), got none")
+            if st == SensorType.GONIOMETER and jt != JointType.HINGE:
+                raise ModelError(f"{where(k)}: a goniometer (sensor 3) needs a hinge joint, got joint type {jt} ({JointType(jt).name.lower()})")
+            x_start[k] = len(state_names)
+            x_size[k] = JOINT_SIZE[JointType(jt)]
+            for pname in _JOINT_PARAM_NAMES[JointType(jt)]:
+                if jt in (JointType.SLIDE, JointType.HINGE):
+                    pname = f"{pname}.{_AXIS_NAMES[ax]}" if jt == JointType.SLIDE else pname
+                state_names.append(f"{names[k]}.{pname}")
+                state_type.append(cat)
+                state_spatial.append(1 if jt in (JointType.SLIDE, JointType.TRANSLATION) else 2)
+            if st:
+                sensor_segments.append(k)
+                y_start.append(ny)
+                r_start.append(nr)
+                for c in _SENSOR_COMPONENTS[SensorType(st)]:
+                    meas_names.append(f"{names[k]}.{SensorType(st).name.lower()}.{c}")
+                for c in _RESIDUAL_COMPONENTS[SensorType(st)]:
+                    res_names.append(f"{names[k]}.{SensorType(st).name.lower()}.{c}")
+                    res_sensor.append(len(sensor_segments) - 1)
+                    res_spatial.append(1 if st == SensorType.POSITION else 2)
+                ny += SENSOR_Y_SIZE[SensorType(st)]
+                nr += SENSOR_R_SIZE[SensorType(st)]
+        # Axis is meaningless for translation/rotation; keep what was given only for S/H.
+        axis = np.where(np.isin(joint, (JointType.SLIDE, JointType.HINGE)), axis, -1)
+
+        def ro(a, dtype=np.int64) -> np.ndarray:
+            out = np.ascontiguousarray(np.asarray(a, dtype=dtype))
+            out.setflags(write=False)
+            return out
+
+        return cls(
+            names=tuple(names), parent=ro(parent), joint=ro(joint), sensor=ro(sensor), axis=ro(axis),
+            category=ro(category), x_start=ro(x_start), x_size=ro(x_size),
+            state_names=tuple(state_names), state_type=ro(state_type), state_spatial=ro(state_spatial),
+            sensor_segments=ro(sensor_segments), y_start=ro(y_start), r_start=ro(r_start),
+            measurement_names=tuple(meas_names), residual_names=tuple(res_names),
+            residual_sensor=ro(res_sensor), residual_spatial=ro(res_spatial),
+        )

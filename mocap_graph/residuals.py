@@ -1,0 +1,219 @@
+"""Residuals of position, quaternion and goniometer sensors, their Jacobians, and missing data.
+
+For sensor segment ``s`` with world pose ``p_s, q_s`` (DESIGN §3):
+
+- position:    ``r = y - p_s``                               (3 rows), ``J = -Jp_s``
+- quaternion:  ``r = vec(conj(q_s) ⊗ y)``                     (3 rows)
+- goniometer:  ``r = y - θ_s`` (the segment's own hinge)     (1 row),  ``J = -1`` at ``θ_s``
+
+Quaternion Jacobian. With world angular velocity ``ω = Jw_s dx``, ``dq_s = ½ [0, ω] ⊗ q_s``, so
+``d conj(q_s) = -½ conj(q_s) ⊗ [0, ω]`` and, writing ``e = conj(q_s) ⊗ y = [e_w, e_v]`` and
+``a = R_sᵀ ω`` (body frame), ``dr = -½ vec([0, a] ⊗ e) = -½ (e_w I - [e_v]_×) a``:
+
+    J = -½ (e_w I - [e_v]_×) R_sᵀ Jw_s.
+
+Replacing ``y`` by ``-y`` flips ``e``, hence ``r`` and ``J`` together: the cost does not depend on
+the sign of the measured quaternion.
+
+Missing data: a sensor whose *first* measured value is NaN is missing (all its rows NaN); any
+other row whose residual is NaN (a NaN later component of a position; any NaN in a quaternion)
+is dropped as well. ``observed = ~isnan(r)``.
+
+``J`` always has all ``nX`` columns; estimators select the active ones.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from .errors import DataShapeError
+from .kinematics import _forward, _qmul, kernel_arrays
+from .model import KinematicModel
+
+__all__ = ["ResidualEvaluation", "evaluate_residuals", "check_measurements"]
+
+
+@njit(cache=True)
+def _residual_into(y, x, parent, joint, axis, x_start, x_end, sens_seg, sens_type, y_start,
+                   r_start, with_jac, r, pred, J, p, q, R, Jp, Jw):
+    """Residual r (nR), prediction pred (nY) and, if with_jac, J (nR, nX) for one frame.
+
+    p, q, R, Jp, Jw are workspaces (N,3), (N,4), (N,3,3), (N,3,nX), (N,3,nX); Jp/Jw zero once.
+    J is fully overwritten.
+    """
+    _forward(x, parent, joint, axis, x_start, x_end, with_jac, p, q, R, Jp, Jw)
+    nX = x.size
+    if with_jac:
+        J[:, :] = 0.0
+    qc = np.empty(4)
+    for i in range(sens_seg.size):
+        s = sens_seg[i]
+        st = sens_type[i]
+        y0 = y_start[i]
+        r0 = r_start[i]
+        ncol = x_end[s]
+        if st == 2:
+            for j in range(3):
+                pred[y0 + j] = p[s, j]
+                r[r0 + j] = y[y0 + j] - p[s, j]
+            if with_jac:
+                for j in range(3):
+                    for c in range(ncol):
+                        J[r0 + j, c] = -Jp[s, j, c]
+            nr = 3
+        elif st == 4:
+            for j in range(4):
+                pred[y0 + j] = q[s, j]
+            qc[0] = q[s, 0]
+            qc[1] = -q[s, 1]
+            qc[2] = -q[s, 2]
+            qc[3] = -q[s, 3]
+            e = _qmul(qc, y[y0:y0 + 4])
+            r[r0] = e[1]
+            r[r0 + 1] = e[2]
+            r[r0 + 2] = e[3]
+            if with_jac:
+                # M = -1/2 (e_w I - [e_v]_x) R_s^T  (3 x 3), then J = M Jw_s
+                ew, ex, ey, ez = e[0], e[1], e[2], e[3]
+                A = np.empty((3, 3))
+                A[0, 0] = ew
+                A[0, 1] = ez
+                A[0, 2] = -ey
+                A[1, 0] = -ez
+                A[1, 1] = ew
+                A[1, 2] = ex
+                A[2, 0] = ey
+                A[2, 1] = -ex
+                A[2, 2] = ew
+                M = np.empty((3, 3))
+                for a_ in range(3):
+                    for b_ in range(3):
+                        acc = 0.0
+                        for m in range(3):
+                            acc += A[a_, m] * R[s, b_, m]  # (R_s^T)[m, b_] = R[s, b_, m]
+                        M[a_, b_] = -0.5 * acc
+                for a_ in range(3):
+                    for c in range(ncol):
+                        J[r0 + a_, c] = (M[a_, 0] * Jw[s, 0, c] + M[a_, 1] * Jw[s, 1, c]
+                                         + M[a_, 2] * Jw[s, 2, c])
+            nr = 3
+        else:  # goniometer on the segment's own hinge
+            th = x[x_start[s]]
+            pred[y0] = th
+            r[r0] = y[y0] - th
+            if with_jac:
+                J[r0, x_start[s]] = -1.0
+            nr = 1
+        if np.isnan(y[y0]):
+            for j in range(nr):
+                r[r0 + j] = np.nan
+    return nX
+
+
+@njit(cache=True)
+def _residual_batch(Y, X, parent, joint, axis, x_start, x_end, sens_seg, sens_type, y_start,
+                    r_start, nR, with_jac):
+    """Residuals (T, nR), predictions (T, nY) and Jacobians (T, nR, nX) for every frame."""
+    T = X.shape[0]
+    nX = X.shape[1]
+    n = parent.size
+    rr = np.empty((T, nR))
+    pp = np.empty((T, Y.shape[1]))
+    JJ = np.zeros((T, nR, nX if with_jac else 0))
+    p = np.empty((n, 3))
+    q = np.empty((n, 4))
+    R = np.empty((n, 3, 3))
+    Jp = np.zeros((n, 3, nX if with_jac else 0))
+    Jw = np.zeros((n, 3, nX if with_jac else 0))
+    Jdummy = np.zeros((nR, 0))
+    for t in range(T):
+        if with_jac:
+            _residual_into(Y[t], X[t], parent, joint, axis, x_start, x_end, sens_seg, sens_type,
+                           y_start, r_start, True, rr[t], pp[t], JJ[t], p, q, R, Jp, Jw)
+        else:
+            _residual_into(Y[t], X[t], parent, joint, axis, x_start, x_end, sens_seg, sens_type,
+                           y_start, r_start, False, rr[t], pp[t], Jdummy, p, q, R, Jp, Jw)
+    return rr, pp, JJ
+
+
+@dataclass(frozen=True)
+class ResidualEvaluation:
+    """Residuals of a state sequence against measurements.
+
+    ``residual`` (T, nR) with NaN on unobserved rows, ``prediction`` (T, nY) (the model's
+    predicted measurements, defined for every sensor), ``jacobian`` (T, nR, nX) = ∂r/∂x
+    (None when not requested), ``observed`` (T, nR) bool.
+    """
+
+    residual: np.ndarray
+    prediction: np.ndarray
+    jacobian: np.ndarray | None
+    observed: np.ndarray
+
+
+def check_measurements(model: KinematicModel, Y, *, frames_axis: int = 0) -> np.ndarray:
+    """Return ``Y`` as a C-contiguous float (T, nY) array or raise a :class:`DataShapeError`.
+
+    ``frames_axis=0`` means ``Y`` is (T, nY); 1 means the toolbox's (nY, T). A single frame may
+    be given as a vector. NaN is missing data; ±inf is rejected with the offending entry named.
+    """
+    Y = np.asarray(Y, dtype=float)
+    if Y.ndim == 1:
+        Y = Y[None, :] if frames_axis == 0 else Y[:, None]
+    if Y.ndim != 2:
+        raise DataShapeError(f"measurements must be a 2-D array, got {Y.ndim} dimensions")
+    if frames_axis == 1:
+        Y = Y.T
+    if Y.shape[1] != model.nY:
+        raise DataShapeError(
+            f"measurements have {Y.shape[1]} rows per frame, the model expects {model.nY} "
+            f"({_sensor_summary(model)})")
+    bad = np.isinf(Y)
+    if bad.any():
+        t, i = np.argwhere(bad)[0]
+        raise DataShapeError(
+            f"measurement row {i + 1} ({model.measurement_names[i]}), frame {t + 1}: value {Y[t, i]} "
+            "is infinite; use NaN for missing data")
+    return np.ascontiguousarray(Y)
+
+
+def _sensor_summary(model: KinematicModel) -> str:
+    from collections import Counter
+
+    from .model import SENSOR_Y_SIZE, SensorType
+
+    c = Counter(SensorType(model.sensor[s]) for s in model.sensor_segments)
+    parts = [f"{n} {st.name.lower()} sensor{'s' if n > 1 else ''} x {SENSOR_Y_SIZE[st]}"
+             for st, n in c.items()]
+    return " + ".join(parts) if parts else "no sensors"
+
+
+def _check_states(model: KinematicModel, X) -> np.ndarray:
+    X = np.asarray(X, dtype=float)
+    if X.ndim == 1:
+        X = X[None, :]
+    if X.ndim != 2 or X.shape[1] != model.nX:
+        raise DataShapeError(f"states must have {model.nX} entries per frame (model nX), got shape {X.shape}")
+    if not np.all(np.isfinite(X)):
+        t, i = np.argwhere(~np.isfinite(X))[0]
+        raise DataShapeError(f"state entry {i + 1} ({model.state_names[i]}), frame {t + 1} is {X[t, i]}")
+    return np.ascontiguousarray(X)
+
+
+def evaluate_residuals(model: KinematicModel, Y, X, *, jacobian: bool = True) -> ResidualEvaluation:
+    """Residuals, predictions and (optionally) Jacobians for measurements ``Y`` (T, nY) and
+    states ``X`` (T, nX) (or single frames as vectors; ``X`` of one frame broadcasts)."""
+    Y = check_measurements(model, Y)
+    X = _check_states(model, X)
+    if X.shape[0] == 1 and Y.shape[0] > 1:
+        X = np.ascontiguousarray(np.broadcast_to(X, (Y.shape[0], model.nX)))
+    if X.shape[0] != Y.shape[0]:
+        raise DataShapeError(f"states have {X.shape[0]} frames, measurements {Y.shape[0]}")
+    k = kernel_arrays(model)
+    r, pred, J = _residual_batch(Y, X, k.parent, k.joint, k.axis, k.x_start, k.x_end,
+                                 k.sensor_segments, k.sensor_type, k.y_start, k.r_start,
+                                 k.nR, jacobian)
+    return ResidualEvaluation(r, pred, J if jacobian else None, ~np.isnan(r))
