@@ -1,0 +1,35 @@
+"""Test helpers shared by the test modules."""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import numpy as np
+
+
+def numerical_jacobian(f: Callable[[np.ndarray], np.ndarray], x: np.ndarray, h: float = 1e-6) -> np.ndarray:
+    """Central differences ∂f/∂x (m, n) at x (n,)."""
+    x = np.asarray(x, float)
+    f0 = np.asarray(f(x), float)
+    J = np.zeros((f0.size, x.size))
+    for i in range(x.size):
+        e = np.zeros_like(x)
+        e[i] = h
+        J[:, i] = (np.asarray(f(x + e), float).ravel() - np.asarray(f(x - e), float).ravel()) / (2 * h)
+    return J
+
+
+def assert_jacobian_matches_fd(f: Callable[[np.ndarray], np.ndarray], J: np.ndarray, x: np.ndarray,
+                               rtol: float = 1e-6, h: float = 1e-6) -> None:
+    """Assert the analytic Jacobian J equals central differences of f at x.
+
+    The error is relative to the largest Jacobian entry (and at least 1), so zero columns and
+    large lever arms are both handled: max|J - J_fd| <= rtol * max(1, max|J|).
+    """
+    Jn = numerical_jacobian(f, x, h)
+    J = np.asarray(J, float)
+    assert J.shape == Jn.shape, f"Jacobian shape {J.shape}, finite differences {Jn.shape}"
+    scale = max(1.0, float(np.abs(Jn).max()))
+    err = float(np.abs(J - Jn).max()) / scale
+    i, j = np.unravel_index(np.argmax(np.abs(J - Jn)), J.shape)
+    assert err <= rtol, f"Jacobian mismatch {err:.3e} > {rtol:.1e} at ({i}, {j}): {J[i, j]} vs fd {Jn[i, j]}"
