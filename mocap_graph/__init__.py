@@ -1,0 +1,35 @@
+"""mocap_graph: multi-joint movement, skeletal parameters and marker attachments from motion
+capture, with calibrated uncertainty (after Todorov 2007), on a GTSAM factor graph.
+
+Pipeline: model -> kinematics -> residuals -> priors -> estimators (filters, graph smoother,
+incremental) -> observability -> results. The original toolbox's functions are in
+:mod:`mocap_graph.compat`.
+"""
+
+from .errors import DataNotFoundError as DataNotFoundError
+from .errors import DataShapeError as DataShapeError
+from .errors import MissingExtraError as MissingExtraError
+from .errors import MocapGraphError as MocapGraphError
+from .errors import ModelError as ModelError
+from .errors import OptionError as OptionError
+from .filters import FilterConfig as FilterConfig
+from .filters import extended_kalman_filter as extended_kalman_filter
+from .filters import gauss_newton_filter as gauss_newton_filter
+from .kinematics import Pose as Pose
+from .kinematics import forward_kinematics as forward_kinematics
+from .model import Category as Category
+from .model import JointType as JointType
+from .model import KinematicModel as KinematicModel
+from .model import Segment as Segment
+from .model import SensorType as SensorType
+from .priors import Priors as Priors
+from .priors import compressed_priors as compressed_priors
+from .residuals import ResidualEvaluation as ResidualEvaluation
+from .residuals import evaluate_residuals as evaluate_residuals
+from .results import Estimate as Estimate
+from .simulate import Simulation as Simulation
+from .simulate import simulate as simulate
+from .simulate import simulate_three_link as simulate_three_link
+from .simulate import three_link_arm as three_link_arm
+
+__version__ = "0.1.0"

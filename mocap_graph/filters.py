@@ -16,7 +16,9 @@ EKF (``estimate_ekf``): one Gauss-Newton step from ``x̃`` without line search; 
 
 Inactive entries (``mode`` 1 or 2) have zero Jacobian columns: no data term, so with a prior
 that does not couple them to active entries they keep their value and their variance grows by
-``R`` each frame.
+``R`` each frame. A prior that does couple them (example 2's second pass, ``S1``) moves them
+once, in the first frame, through the cross-covariance: the original does the same, and the
+reference outputs ``X_fixed`` show it.
 
 The per-frame loop is compiled with numba: a frame of the 61-entry hand model costs tens of
 microseconds instead of milliseconds of Python (README, "Performance").
@@ -35,7 +37,7 @@ from .model import KinematicModel
 from .priors import Priors, check_priors
 from .residuals import _residual_into, check_measurements
 
-__all__ = ["FilterConfig", "FilterOutput", "run_filter"]
+__all__ = ["FilterConfig", "FilterOutput", "run_filter", "gauss_newton_filter", "extended_kalman_filter"]
 
 
 @dataclass(frozen=True)
@@ -127,6 +129,7 @@ def _filter_kernel(Y, x0, S0, Rn, V, active, parent, joint, axis, x_start, x_end
             Vinv = np.linalg.inv(V[idx][:, idx])
         else:  # nothing observed in this frame: the prior alone
             Vinv = np.zeros((0, 0))
+        Vinv = np.ascontiguousarray(Vinv)
         for c in inactive:
             J[:, c] = 0.0
         Jo = J[idx]
@@ -218,3 +221,25 @@ def run_filter(model: KinematicModel, Y, priors: Priors, *, mode: int = 3, ekf: 
         k.sensor_segments, k.sensor_type, k.y_start, k.r_start, bool(ekf), int(cfg.max_iter),
         float(cfg.rel_tol), float(cfg.min_step), float(cfg.step_factor))
     return FilterOutput(X, Err, Res, Pred, Cost, S, Iters, Obs)
+
+
+def _to_estimate(model: KinematicModel, out: FilterOutput, method: str, mode: int, priors: Priors):
+    from .results import Estimate
+
+    return Estimate(model=model, method=method, X=out.X, Err=out.Err, residual=out.residual,
+                    prediction=out.prediction, cost=out.cost, S_last=out.S_last,
+                    iterations=out.iterations, info={"mode": mode, "priors": priors,
+                                                     "observed": out.observed})
+
+
+def gauss_newton_filter(model: KinematicModel, Y, priors: Priors, *, mode: int = 3,
+                        config: FilterConfig | None = None):
+    """The original's Gauss-Newton filter (``estimate``) on ``Y`` (T, nY) -> :class:`Estimate`."""
+    out = run_filter(model, Y, priors, mode=mode, ekf=False, config=config)
+    return _to_estimate(model, out, "gauss-newton filter", mode, priors)
+
+
+def extended_kalman_filter(model: KinematicModel, Y, priors: Priors, *, mode: int = 3):
+    """The original's EKF (``estimate_ekf``) on ``Y`` (T, nY) -> :class:`Estimate`."""
+    out = run_filter(model, Y, priors, mode=mode, ekf=True)
+    return _to_estimate(model, out, "extended Kalman filter", mode, priors)

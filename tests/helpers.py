@@ -33,3 +33,26 @@ def assert_jacobian_matches_fd(f: Callable[[np.ndarray], np.ndarray], J: np.ndar
     err = float(np.abs(J - Jn).max()) / scale
     i, j = np.unravel_index(np.argmax(np.abs(J - Jn)), J.shape)
     assert err <= rtol, f"Jacobian mismatch {err:.3e} > {rtol:.1e} at ({i}, {j}): {J[i, j]} vs fd {Jn[i, j]}"
+
+
+def random_segment_matrix(rng: np.random.Generator, n_segments: int) -> np.ndarray:
+    """A random valid seed segment matrix with every joint type, sensor type, axis and category.
+
+    The first rows cycle deterministically through all (joint, axis) pairs and all sensor types
+    so that every case appears in every draw; the rest are random.
+    """
+    rows = [[0, 0, 0, 0, 0]]
+    cases = [(1, 1), (1, 2), (1, 3), (2, 0), (3, 1), (3, 2), (3, 3), (4, 0)]
+    for k in range(1, n_segments):
+        if k - 1 < len(cases):
+            jt, ax = cases[k - 1]
+        else:
+            jt = int(rng.integers(1, 5))
+            ax = int(rng.integers(1, 4)) if jt in (1, 3) else 0
+        parent = int(rng.integers(max(1, k - 3), k + 1))
+        cat = 1 + (k % 2) if k <= 8 else int(rng.integers(1, 3))
+        sensor = [2, 4, 3, 0][k % 4]
+        if sensor == 3 and jt != 3:
+            sensor = 2
+        rows.append([parent, jt, sensor, ax, cat])
+    return np.array(rows)
