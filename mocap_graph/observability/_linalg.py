@@ -36,8 +36,13 @@ def null_space(A: np.ndarray, rank_tol: float) -> tuple[np.ndarray, np.ndarray]:
         return np.zeros((0, 0)), np.zeros(0)
     d = _column_scale(A)
     As = A / d
-    # full_matrices so that the rows beyond m (when m < n) are part of the null space
-    _, s, Vt = np.linalg.svd(As, full_matrices=True)
+    # full V only when m < n (the rows of Vt beyond m are null directions); never a full U,
+    # which for a tall stacked matrix (n_samples·nR rows) would be huge
+    if m > 2 * n:
+        # tall: the triangular factor has the same singular values and right vectors, and its
+        # SVD is (much) cheaper than LAPACK's on the tall matrix itself
+        As = np.linalg.qr(As, mode="r")
+    _, s, Vt = np.linalg.svd(As, full_matrices=m < n)
     s_full = np.zeros(n)
     s_full[: s.size] = s
     smax = s_full.max() if s_full.size else 0.0
