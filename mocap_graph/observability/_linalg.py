@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["null_space", "batched_rank", "canonical_basis", "orthonormalize"]
+__all__ = ["null_space", "batched_rank", "canonical_basis", "orthonormalize", "uncompensable_part"]
 
 
 def _column_scale(A: np.ndarray) -> np.ndarray:
@@ -122,3 +122,23 @@ def canonical_basis(N: np.ndarray, tol: float = 1e-9) -> np.ndarray:
     big = np.argmax(np.abs(M), axis=1)
     M *= np.sign(M[np.arange(M.shape[0]), big])[:, None]
     return M.T
+
+
+def uncompensable_part(Jp: np.ndarray, Jw: np.ndarray, rank_tol: float) -> np.ndarray:
+    """Per sample, the part of ``J_w`` that the time-varying entries cannot compensate:
+    ``J̃_w = (I - Q Qᵀ) J_w`` with ``Q`` an orthonormal basis of ``range(J_p)``.
+
+    ``Jp`` (S, m, nP), ``Jw`` (S, m, nW) -> (S, m, nW). ``Σ_i J̃_wiᵀ J̃_wi`` is the Schur complement
+    of the time-varying blocks in the stacked information matrix (the information about the
+    constants once every sample's time-varying entries are eliminated). The rank of each ``J_p``
+    is decided on its equilibrated columns with ``rank_tol``.
+    """
+    if Jp.shape[2] == 0:
+        return Jw.copy()
+    d = np.sqrt(np.sum(Jp * Jp, axis=1))
+    big = d.max(axis=1, keepdims=True)
+    d = np.where(d > 1e-14 * np.maximum(big, 1e-300), d, 1.0)
+    U, s, _ = np.linalg.svd(Jp / d[:, None, :], full_matrices=False)
+    keep = s > rank_tol * np.maximum(s[:, :1], 1e-300)
+    Q = U * keep[:, None, :]
+    return Jw - Q @ (np.swapaxes(Q, 1, 2) @ Jw)

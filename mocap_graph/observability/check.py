@@ -51,7 +51,7 @@ import numpy as np
 from ..errors import DataShapeError, OptionError
 from ..model import Category, JointType, KinematicModel, SensorType
 from ..residuals import evaluate_residuals
-from ._linalg import batched_rank, canonical_basis, null_space, orthonormalize
+from ._linalg import batched_rank, canonical_basis, null_space, orthonormalize, uncompensable_part
 
 __all__ = [
     "ObservabilityConfig",
@@ -367,18 +367,9 @@ def _with_explanation(model, d, test, sample):
 
 def _full_test(model, Jp, Jw, cfg):
     """Test 3 for one parameter set: null space of the stacked uncompensable parts J̃_w."""
-    S, nR, nP = Jp.shape
+    S, nR, _ = Jp.shape
     nW = Jw.shape[2]
-    if nP:
-        d = np.sqrt(np.sum(Jp * Jp, axis=1))
-        big = d.max(axis=1, keepdims=True)
-        d = np.where(d > 1e-14 * big, d, 1.0)
-        U, s, _ = np.linalg.svd(Jp / d[:, None, :], full_matrices=False)
-        keep = s > cfg.rank_tol * s[:, :1]
-        Q = U * keep[:, None, :]
-        Jt = Jw - Q @ (np.swapaxes(Q, 1, 2) @ Jw)
-    else:
-        Jt = Jw
+    Jt = uncompensable_part(Jp, Jw, cfg.rank_tol)
     N, sv = null_space(Jt.reshape(S * nR, nW), cfg.rank_tol)
     return N, sv
 
