@@ -1,0 +1,26 @@
+"""Readers for motion-capture files and the OpenSim model importer.
+
+- :func:`read_trc` (OpenSim TRC markers) and :func:`read_c3d` (C3D via the optional ``ezc3d``)
+  return :class:`MarkerData` (``Y`` (T, 3M) marker-major, NaN for gaps);
+- :func:`read_mot` reads OpenSim ``.mot``/``.sto`` coordinates (:class:`Coordinates`);
+- :func:`import_osim` turns an ``.osim`` model into our :class:`~mocap_graph.model.KinematicModel`
+  with the coordinate mapping and marker order (:class:`OsimImport`);
+- :func:`write_biomod` writes a KinematicModel as a biorbd ``.bioMod`` text model.
+"""
+
+from .biomod import BiomodExport as BiomodExport
+from .biomod import write_biomod as write_biomod
+from .c3d import read_c3d as read_c3d
+from .mot import Coordinates as Coordinates
+from .mot import read_mot as read_mot
+from .opensim import CoordinateMapping as CoordinateMapping
+from .opensim import OsimFormatError as OsimFormatError
+from .opensim import OsimImport as OsimImport
+from .opensim import import_osim as import_osim
+from .trc import FileFormatError as FileFormatError
+from .trc import MarkerData as MarkerData
+from .trc import read_trc as read_trc
+
+__all__ = ["MarkerData", "read_trc", "read_c3d", "Coordinates", "read_mot", "CoordinateMapping",
+           "OsimImport", "import_osim", "OsimFormatError", "FileFormatError", "write_biomod",
+           "BiomodExport"]

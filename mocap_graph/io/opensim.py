@@ -1,0 +1,676 @@
+"""Import an OpenSim model (``.osim``, 4.x XML format) as a :class:`~mocap_graph.model.KinematicModel`.
+
+No OpenSim installation is needed: the XML is read with :mod:`xml.etree`.
+
+How an OpenSim joint becomes a chain of our segments
+----------------------------------------------------
+An OpenSim joint connects a frame ``P`` fixed on the parent body to a frame ``C`` fixed on the
+child body (``PhysicalOffsetFrame``: ``translation`` and body-fixed x-y-z ``orientation`` in
+the body). The joint's spatial transform gives the pose of ``C`` in ``P``: a translation
+``Σ f_i(q) a_i`` along the three translation axes (expressed in ``P``), then the three
+rotations ``R(f_1(q), a_1) R(f_2(q), a_2) R(f_3(q), a_3)``, each axis in the frame left by the
+previous rotation (body-fixed sequence; checked against OpenSim itself in the tests). The child
+body's frame is then ``C`` composed with the inverse of its offset. In our segment types::
+
+    parent body ──T(location of P)──R(orientation of P)──[slides / translation]──
+        [hinges, with a constant "align" rotation around each axis that is not ±x, ±y, ±z]──
+        R(orientation of C)ᵀ──T(-location of C)── child body
+
+- A rotation axis ``a`` that is not a coordinate axis is handled with a constant rotation ``Q``
+  taking the nearest coordinate axis ``s e_k`` onto ``a``: ``R(θ, a) = Q R(sθ, e_k) Qᵀ``.
+  Consecutive constants are merged, so ``Qᵀ`` usually folds into the next constant.
+- A transform axis linear in one coordinate, ``f(q) = k q + b``, becomes a hinge (rotation axes)
+  or a slide (translation axes) whose state entry is ``k q + b`` (times ``s`` and the length
+  unit): the per-coordinate :class:`CoordinateMapping` records this ``scale`` and ``offset``.
+  Three translation axes along x, y, z driven by three coordinates become one translation joint.
+- **Approximation**: an axis that is a *non-linear* function of a coordinate (the knee's
+  translation splines in gait2354), or a second linear use of a coordinate already mapped, is
+  frozen at the coordinate's value in ``fix_at`` (default: the coordinate's ``default_value``)
+  and becomes a constant. For gait2354's knee this moves the tibia by up to ~1.5 cm at 70° of
+  flexion (the spline's range over walking). The notes of the import list every such case.
+- A ``locked`` coordinate becomes a constant entry (category ``constant``) at its default.
+- Markers are constant translations from their body's segment, carrying a position sensor,
+  in the measurement order chosen by ``markers``.
+
+Joints handled: CustomJoint, PinJoint (rotation about z of the joint frames), SliderJoint
+(translation along x), WeldJoint, UniversalJoint (x then y), GimbalJoint (x, y, z).
+Constraints (e.g. CoordinateCouplerConstraint) are ignored and reported in the notes.
+"""
+
+from __future__ import annotations
+
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Sequence
+
+import numpy as np
+from scipy.interpolate import CubicSpline
+from scipy.spatial.transform import Rotation
+
+from ..errors import DataShapeError, MocapGraphError, ModelError
+from ..model import KinematicModel, Segment
+
+__all__ = ["CoordinateMapping", "OsimImport", "import_osim", "OsimFormatError"]
+
+_LENGTH = {"m": 1.0, "cm": 100.0, "mm": 1000.0}
+_EPS = 1e-12
+
+
+class OsimFormatError(MocapGraphError, ValueError):
+    """The .osim file has a structure the importer does not understand; names file and element."""
+
+
+@dataclass(frozen=True)
+class CoordinateMapping:
+    """How an OpenSim coordinate ``q`` (radians or metres) maps to our state.
+
+    ``state = scale * q + offset`` at ``state_index`` (``None`` when the coordinate has no state
+    entry: it only drives frozen, non-linear axes). ``scale`` includes the sign of the axis
+    alignment and, for translations, the length unit. ``rotational`` tells whether ``q`` is an
+    angle (so a .mot in degrees must be converted for it).
+    """
+
+    name: str
+    joint: str
+    state_index: int | None
+    state_name: str | None
+    scale: float
+    offset: float
+    rotational: bool
+    locked: bool
+    default: float
+
+    def to_state(self, q: np.ndarray, in_degrees: bool = False) -> np.ndarray:
+        q = np.asarray(q, float)
+        if in_degrees and self.rotational:
+            q = np.deg2rad(q)
+        return self.scale * q + self.offset
+
+    def from_state(self, x: np.ndarray, in_degrees: bool = False) -> np.ndarray:
+        q = (np.asarray(x, float) - self.offset) / self.scale
+        return np.rad2deg(q) if (in_degrees and self.rotational) else q
+
+
+@dataclass(frozen=True)
+class OsimImport:
+    """The result of :func:`import_osim`.
+
+    ``model``: the kinematic tree; ``x0`` (nX,): the default pose (coordinate defaults) and the
+    model's constants (joint locations, marker offsets) in ``length_unit``; ``coordinates``: one
+    :class:`CoordinateMapping` per OpenSim coordinate, in file order; ``marker_names``: the
+    position sensors in measurement order; ``body_segments``: OpenSim body -> segment whose frame
+    is the body's frame; ``notes``: every approximation made.
+    """
+
+    model: KinematicModel
+    x0: np.ndarray
+    coordinates: tuple[CoordinateMapping, ...]
+    marker_names: tuple[str, ...]
+    body_segments: dict = field(repr=False)
+    length_unit: str = "m"
+    notes: tuple[str, ...] = ()
+    source: str = ""
+
+    def coordinate(self, name: str) -> CoordinateMapping:
+        for c in self.coordinates:
+            if c.name == name:
+                return c
+        raise KeyError(f"no coordinate {name!r} in {self.source}; coordinates: {[c.name for c in self.coordinates]}")
+
+    @property
+    def mapped_coordinates(self) -> tuple[CoordinateMapping, ...]:
+        """Coordinates that have a time-varying state entry (free, not locked)."""
+        return tuple(c for c in self.coordinates if c.state_index is not None and not c.locked)
+
+    def coordinates_to_state(self, names: Sequence[str], values, *, in_degrees: bool = False,
+                             base=None) -> np.ndarray:
+        """States (T, nX) from coordinate values (T, n) named ``names`` (e.g. a .mot file).
+
+        Entries without a coordinate (constants, unnamed coordinates) come from ``base``
+        (default ``x0``). Unknown names raise ``KeyError``.
+        """
+        values = np.atleast_2d(np.asarray(values, float))
+        if values.shape[1] != len(names):
+            raise DataShapeError(f"values have {values.shape[1]} columns but {len(names)} names are given")
+        base = self.x0 if base is None else np.asarray(base, float)
+        X = np.tile(base, (values.shape[0], 1))
+        for j, n in enumerate(names):
+            c = self.coordinate(n)
+            if c.state_index is not None:
+                X[:, c.state_index] = c.to_state(values[:, j], in_degrees)
+        return X
+
+    def state_to_coordinates(self, X, *, in_degrees: bool = False) -> tuple[tuple[str, ...], np.ndarray]:
+        """(names, values (T, n)) of the coordinates that have a state entry, from states X."""
+        X = np.atleast_2d(np.asarray(X, float))
+        cs = [c for c in self.coordinates if c.state_index is not None]
+        vals = np.column_stack([c.from_state(X[:, c.state_index], in_degrees) for c in cs]) if cs \
+            else np.zeros((X.shape[0], 0))
+        return tuple(c.name for c in cs), vals
+
+
+# ------------------------------------------------------------------------------------ XML helpers
+def _text(el: ET.Element | None, tag: str, default: str | None = None) -> str | None:
+    if el is None:
+        return default
+    c = el.find(tag)
+    return default if c is None or c.text is None else c.text.strip()
+
+
+def _socket(el: ET.Element, name: str) -> str | None:
+    """A socket's connectee: ``<socket_NAME>`` (OpenSim 4.0) or ``<socket_NAME_connectee_name>``
+    (the 4.0 pre-release format, document Version 305xx)."""
+    v = _text(el, f"socket_{name}")
+    return v if v is not None else _text(el, f"socket_{name}_connectee_name")
+
+
+def _vec(s: str | None, n: int, where: str, path: Path) -> np.ndarray:
+    try:
+        v = np.array([float(t) for t in (s or "").split()], float)
+    except ValueError:
+        raise OsimFormatError(f"{path}: {where}: expected {n} numbers, got {s!r}") from None
+    if v.size != n:
+        raise OsimFormatError(f"{path}: {where}: expected {n} numbers, got {v.size} ({s!r})")
+    return v
+
+
+def _rot_xyz(o: np.ndarray) -> np.ndarray:
+    """OpenSim ``orientation``: body-fixed x-y-z rotation sequence -> matrix Rx Ry Rz."""
+    return Rotation.from_euler("XYZ", o).as_matrix()
+
+
+def _axis_rot(theta: float, a: np.ndarray) -> np.ndarray:
+    return Rotation.from_rotvec(theta * a).as_matrix()
+
+
+# ------------------------------------------------------------------------------------ functions
+@dataclass(frozen=True)
+class _Func:
+    """A transform-axis function: ``kind`` 'constant' (value ``b``), 'linear' (``k q + b``) or
+    'nonlinear' (``f``)."""
+
+    kind: str
+    k: float = 0.0
+    b: float = 0.0
+    f: Callable[[float], float] | None = None
+
+    def __call__(self, q: float) -> float:
+        if self.kind == "nonlinear":
+            assert self.f is not None
+            return float(self.f(q))
+        return self.k * q + self.b
+
+    def scaled(self, s: float) -> "_Func":
+        if self.kind == "nonlinear":
+            f = self.f
+            assert f is not None
+            return _Func("nonlinear", f=lambda q: s * f(q))
+        return _Func(self.kind, s * self.k, s * self.b)
+
+
+def _fmm_spline(x: np.ndarray, y: np.ndarray) -> Callable[[float], float]:
+    """Cubic spline of Forsythe, Malcolm & Moler (1977), as OpenSim's ``SimmSpline``.
+
+    End conditions: the third derivative at each end equals the third divided difference of
+    the four nearest points. Beyond the table the end cubics are extrapolated.
+    """
+    n = x.size
+    if n < 2:
+        return lambda q: float(y[0])
+    if n < 4:
+        return lambda q: float(np.interp(q, x, y))
+    b = np.zeros(n)
+    c = np.zeros(n)
+    d = np.zeros(n)
+    d[0] = x[1] - x[0]
+    c[1] = (y[1] - y[0]) / d[0]
+    for i in range(1, n - 1):
+        d[i] = x[i + 1] - x[i]
+        b[i] = 2.0 * (d[i - 1] + d[i])
+        c[i + 1] = (y[i + 1] - y[i]) / d[i]
+        c[i] = c[i + 1] - c[i]
+    b[0] = -d[0]
+    b[n - 1] = -d[n - 2]
+    c[0] = c[2] / (x[3] - x[1]) - c[1] / (x[2] - x[0])
+    c[n - 1] = c[n - 2] / (x[n - 1] - x[n - 3]) - c[n - 3] / (x[n - 2] - x[n - 4])
+    c[0] = c[0] * d[0] ** 2 / (x[3] - x[0])
+    c[n - 1] = -c[n - 1] * d[n - 2] ** 2 / (x[n - 1] - x[n - 4])
+    for i in range(1, n):
+        t = d[i - 1] / b[i - 1]
+        b[i] -= t * d[i - 1]
+        c[i] -= t * c[i - 1]
+    c[n - 1] /= b[n - 1]
+    for i in range(n - 2, -1, -1):
+        c[i] = (c[i] - d[i] * c[i + 1]) / b[i]
+    b[n - 1] = (y[n - 1] - y[n - 2]) / d[n - 2] + d[n - 2] * (c[n - 2] + 2.0 * c[n - 1])
+    for i in range(n - 1):
+        b[i] = (y[i + 1] - y[i]) / d[i] - d[i] * (c[i + 1] + 2.0 * c[i])
+        d[i] = (c[i + 1] - c[i]) / d[i]
+        c[i] *= 3.0
+    c[n - 1] *= 3.0
+    d[n - 1] = d[n - 2]
+
+    def f(q: float) -> float:
+        i = int(np.clip(np.searchsorted(x, q, side="right") - 1, 0, n - 1))
+        dx = q - x[i]
+        return float(y[i] + dx * (b[i] + dx * (c[i] + dx * d[i])))
+
+    return f
+
+
+def _natural_spline(x: np.ndarray, y: np.ndarray) -> Callable[[float], float]:
+    if x.size < 3:
+        return lambda q: float(np.interp(q, x, y))
+    cs = CubicSpline(x, y, bc_type="natural")
+    return lambda q: float(cs(q))
+
+
+def _parse_function(el: ET.Element, where: str, path: Path) -> _Func:
+    tag = el.tag
+    if tag == "Constant":
+        return _Func("constant", b=float(_text(el, "value", "0")))
+    if tag == "LinearFunction":
+        c = _vec(_text(el, "coefficients"), 2, f"{where} LinearFunction coefficients", path)
+        return _Func("linear", c[0], c[1])
+    if tag == "PolynomialFunction":
+        c = np.array([float(t) for t in (_text(el, "coefficients") or "0").split()])
+        c = np.trim_zeros(c, "f") if np.any(c) else np.zeros(1)
+        if c.size <= 1:
+            return _Func("constant", b=float(c[-1]) if c.size else 0.0)
+        if c.size == 2:
+            return _Func("linear", c[0], c[1])
+        return _Func("nonlinear", f=lambda q: float(np.polyval(c, q)))
+    if tag in ("SimmSpline", "NaturalCubicSpline", "GCVSpline", "PiecewiseLinearFunction"):
+        x = np.array([float(t) for t in (_text(el, "x") or "").split()])
+        y = np.array([float(t) for t in (_text(el, "y") or "").split()])
+        if x.size == 0 or x.size != y.size:
+            raise OsimFormatError(f"{path}: {where} {tag}: x and y must be non-empty and of equal length "
+                                  f"(got {x.size} and {y.size})")
+        if tag == "PiecewiseLinearFunction":
+            return _Func("nonlinear", f=lambda q: float(np.interp(q, x, y)))
+        if tag == "SimmSpline":
+            return _Func("nonlinear", f=_fmm_spline(x, y))
+        # NaturalCubicSpline; GCVSpline (a smoothing spline) is approximated by interpolation.
+        return _Func("nonlinear", f=_natural_spline(x, y))
+    if tag == "MultiplierFunction":
+        inner = el.find("function")
+        inner_el = list(inner)[0] if inner is not None and len(inner) else None
+        if inner_el is None:
+            raise OsimFormatError(f"{path}: {where} MultiplierFunction has no inner <function>")
+        return _parse_function(inner_el, where, path).scaled(float(_text(el, "scale", "1")))
+    raise OsimFormatError(f"{path}: {where}: transform function {tag!r} is not supported "
+                          f"(supported: Constant, LinearFunction, PolynomialFunction, SimmSpline, "
+                          f"NaturalCubicSpline, GCVSpline, PiecewiseLinearFunction, MultiplierFunction)")
+
+
+def _axis_function(ta: ET.Element, where: str, path: Path) -> _Func:
+    children = [c for c in ta if c.tag not in ("coordinates", "axis") and isinstance(c.tag, str)]
+    if not children:
+        return _Func("constant", b=0.0)
+    return _parse_function(children[0], where, path)
+
+
+# ------------------------------------------------------------------------------------ chain ops
+@dataclass
+class _Op:
+    """One step of a joint chain: 'const' (R, t), 'hinge'/'slide' (axis k, coordinate),
+    or 'trans3' (three coordinates along x, y, z)."""
+
+    kind: str
+    R: np.ndarray | None = None
+    t: np.ndarray | None = None
+    axis: int = -1
+    coords: tuple = ()  # per entry: (coordinate name, scale k, offset b) in OpenSim units
+    locked: bool = False
+    label: str = ""
+
+
+def _const(R=None, t=None, label="") -> _Op:
+    return _Op("const", R=np.eye(3) if R is None else R, t=np.zeros(3) if t is None else t, label=label)
+
+
+def _nearest_axis(a: np.ndarray) -> tuple[int, float, np.ndarray]:
+    """(k, s, Q): coordinate axis k and sign s nearest to unit ``a``, and Q with Q (s e_k) = a."""
+    k = int(np.argmax(np.abs(a)))
+    s = 1.0 if a[k] >= 0 else -1.0
+    e = np.zeros(3)
+    e[k] = s
+    c = np.cross(e, a)
+    sn, cs = np.linalg.norm(c), float(np.dot(e, a))
+    Q = np.eye(3) if sn < 1e-14 else _axis_rot(np.arctan2(sn, cs), c / sn)
+    return k, s, Q
+
+
+# ------------------------------------------------------------------------------------ importer
+def import_osim(path: str | Path, *, length_unit: str = "m", markers: Sequence[str] | None = None,
+                marker_set: str | Path | None = None, fix_at: dict | None = None,
+                keep_identity_constants: bool = False) -> OsimImport:
+    """Import an OpenSim 4.x ``.osim`` model (see the module docstring for the mapping).
+
+    ``length_unit``: unit of our positions (``'m'``, ``'cm'`` or ``'mm'``; OpenSim uses metres).
+    ``markers``: the markers to include, in measurement order (default: all, in file order).
+    ``marker_set``: a separate MarkerSet XML file (e.g. ``gait2354_Scale_MarkerSet.xml``); its
+    markers replace the model's. ``fix_at``: coordinate -> value (rad or m) at which non-linear
+    transform axes are frozen (default: the coordinate's default value).
+    ``keep_identity_constants``: keep zero translations and identity rotations as constant
+    segments (so they can be calibrated); by default they are dropped.
+    """
+    path = Path(path)
+    if length_unit not in _LENGTH:
+        raise ModelError(f"length_unit must be one of {sorted(_LENGTH)}, got {length_unit!r}")
+    L = _LENGTH[length_unit]
+    fix_at = dict(fix_at or {})
+    try:
+        root = ET.parse(path).getroot()
+    except ET.ParseError as exc:
+        raise OsimFormatError(f"{path}: not valid XML ({exc})") from None
+    except FileNotFoundError:
+        from ..errors import DataNotFoundError
+        raise DataNotFoundError(f"OpenSim model {path} does not exist") from None
+    model_el = root.find("Model")
+    if model_el is None:
+        raise OsimFormatError(f"{path}: no <Model> element under <{root.tag}>")
+    version = int(root.get("Version", "40000"))
+    if model_el.find("JointSet") is None:
+        raise OsimFormatError(f"{path}: no <JointSet> (document Version {version}); only the OpenSim 4.x "
+                              f"format is supported: open and re-save the model with OpenSim 4 to convert it")
+    notes: list[str] = []
+    bodies = [b.get("name") for b in model_el.iterfind("./BodySet/objects/Body")]
+    ground = model_el.find("Ground")
+    ground_name = ground.get("name", "ground") if ground is not None else "ground"
+    if model_el.find("./ConstraintSet/objects") is not None and len(model_el.find("./ConstraintSet/objects")):
+        names = [f"{c.tag} {c.get('name')}" for c in model_el.find("./ConstraintSet/objects")]
+        notes.append(f"constraints ignored: {names}")
+
+    joints = [j for j in (model_el.find("./JointSet/objects") or []) if isinstance(j.tag, str)]
+
+    # -- frames: name -> (body, R_body_frame, t_body_frame)
+    def resolve(ref: str, jframes: dict, where: str) -> tuple[str, np.ndarray, np.ndarray]:
+        # Paths are absolute ("/bodyset/femur_r", "/ground") in 4.0 files, relative ("../thorax",
+        # "../../ground") in the 4.0 pre-release format (Version 305xx); the last component names
+        # the frame either way.
+        ref = ref.strip()
+        name = ref.rstrip("/").split("/")[-1]
+        is_body_path = "/bodyset/" in ref
+        if name == ground_name and not is_body_path and name not in jframes:
+            return ground_name, np.eye(3), np.zeros(3)
+        if is_body_path or (name in bodies and name not in jframes):
+            if name not in bodies:
+                raise OsimFormatError(f"{path}: {where}: frame {ref!r} names no body (bodies: {bodies})")
+            return name, np.eye(3), np.zeros(3)
+        if name in jframes:
+            fr = jframes[name]
+            par = _socket(fr, "parent")
+            if par is None:
+                raise OsimFormatError(f"{path}: {where}: offset frame {name!r} has no <socket_parent>")
+            b, R0, t0 = resolve(par, {k: v for k, v in jframes.items() if k != name}, where)
+            t = _vec(_text(fr, "translation", "0 0 0"), 3, f"{where} frame {name} translation", path)
+            o = _vec(_text(fr, "orientation", "0 0 0"), 3, f"{where} frame {name} orientation", path)
+            return b, R0 @ _rot_xyz(o), t0 + R0 @ t
+        raise OsimFormatError(f"{path}: {where}: cannot resolve frame {ref!r} (not /ground, /bodyset/<body> "
+                              f"or one of the joint's frames {sorted(jframes)})")
+
+    # -- coordinates
+    coord_info: dict[str, dict] = {}
+    coord_order: list[str] = []
+    for j in joints:
+        for c in j.iterfind("./coordinates/Coordinate"):
+            n = c.get("name")
+            coord_info[n] = dict(joint=j.get("name"), default=float(_text(c, "default_value", "0")),
+                                 locked=(_text(c, "locked", "false").lower() == "true"), rotational=None)
+            coord_order.append(n)
+    for n in fix_at:
+        if n not in coord_info:
+            raise KeyError(f"fix_at names coordinate {n!r}, which is not in {path.name}")
+
+    # -- joint chains, built from the root down (an OpenSim JointSet may list joints in any order)
+    child_of: dict[str, tuple] = {}
+    for j in joints:
+        jname = j.get("name")
+        where = f"joint {jname!r} ({j.tag})"
+        jframes = {f.get("name"): f for f in j.iterfind("./frames/PhysicalOffsetFrame")}
+        pref = _socket(j, "parent_frame")
+        cref = _socket(j, "child_frame")
+        if pref is None or cref is None:
+            raise OsimFormatError(f"{path}: {where}: needs <socket_parent_frame> and <socket_child_frame>")
+        pb, Rp, tp = resolve(pref, jframes, where)
+        cb, Rc, tc = resolve(cref, jframes, where)
+        if cb in child_of:
+            raise OsimFormatError(f"{path}: {where}: body {cb!r} is already the child of joint {child_of[cb][0]!r} "
+                                  f"(closed loops are not supported)")
+        child_of[cb] = (jname, j, where, pb, Rp, tp, Rc, tc)
+
+    used_linear: set[str] = set()
+
+    def axes_of(j: ET.Element, jname: str, where: str) -> tuple[list, list]:
+        """([(axis, func, coord)] rotations, same for translations) in the joint frame P."""
+        coords = [c.get("name") for c in j.iterfind("./coordinates/Coordinate")]
+        tag = j.tag
+        lin = _Func("linear", 1.0, 0.0)
+        ex, ey, ez = np.eye(3)
+        if tag == "CustomJoint":
+            st = j.find("SpatialTransform")
+            if st is None:
+                raise OsimFormatError(f"{path}: {where}: CustomJoint without <SpatialTransform>")
+            rots, trans = [], []
+            for ta in st.iterfind("TransformAxis"):
+                nm = ta.get("name", "")
+                a = _vec(_text(ta, "axis"), 3, f"{where} {nm} axis", path)
+                na = np.linalg.norm(a)
+                cnames = (_text(ta, "coordinates") or "").split()
+                if len(cnames) > 1:
+                    raise OsimFormatError(f"{path}: {where} {nm}: functions of {len(cnames)} coordinates "
+                                          f"({cnames}) are not supported")
+                f = _axis_function(ta, f"{where} {nm}", path)
+                cn = cnames[0] if cnames else None
+                if cn is not None and cn not in coord_info:
+                    raise OsimFormatError(f"{path}: {where} {nm}: coordinate {cn!r} is not defined")
+                if cn is None and f.kind != "constant":
+                    f = _Func("constant", b=f(0.0))
+                if na < _EPS:
+                    if cn is not None or abs(f(0.0)) > _EPS:
+                        raise OsimFormatError(f"{path}: {where} {nm}: zero axis with a non-zero function")
+                    continue
+                item = (a / na, f, cn)
+                (rots if nm.startswith("rotation") else trans).append(item)
+            return rots, trans
+        if tag == "PinJoint":
+            return [(ez, lin, coords[0])], []
+        if tag == "SliderJoint":
+            return [], [(ex, lin, coords[0])]
+        if tag == "WeldJoint":
+            return [], []
+        if tag == "UniversalJoint":
+            return [(ex, lin, coords[0]), (ey, lin, coords[1])], []
+        if tag == "GimbalJoint":
+            return [(ex, lin, coords[0]), (ey, lin, coords[1]), (ez, lin, coords[2])], []
+        raise OsimFormatError(f"{path}: {where}: joint type {tag!r} is not supported (CustomJoint, PinJoint, "
+                              f"SliderJoint, WeldJoint, UniversalJoint, GimbalJoint)")
+
+    def freeze(f: _Func, cn: str | None, jname: str, nm: str) -> float:
+        q = fix_at.get(cn, coord_info[cn]["default"]) if cn else 0.0
+        v = f(q)
+        if cn is not None:
+            notes.append(f"{jname}: {nm} is a non-linear function of {cn!r} (or a second use of it); "
+                         f"frozen at {cn}={q:g} -> {v:g}")
+        return v
+
+    def chain(jname: str, j: ET.Element, where: str, Rp, tp, Rc, tc) -> list[_Op]:
+        rots, trans = axes_of(j, jname, where)
+        ops: list[_Op] = [_const(t=tp * L, label="location"), _const(R=Rp, label="orientation")]
+        # translations, all along axes of P
+        lin_t = []
+        for i, (a, f, cn) in enumerate(trans):
+            if cn is not None and f.kind == "linear" and cn not in used_linear and f.k != 0:
+                used_linear.add(cn)
+                coord_info[cn]["rotational"] = False
+                lin_t.append((a, f, cn))
+            else:
+                v = f(0.0) if cn is None else freeze(f, cn, jname, f"translation axis {i + 1}")
+                ops.append(_const(t=v * a * L, label=f"fixed_{cn or 'offset'}"))
+        exact = [(int(np.argmax(np.abs(a))), a) for a, _, _ in lin_t]
+        if (len(lin_t) == 3 and sorted(k for k, _ in exact) == [0, 1, 2]
+                and all(abs(a[k]) == 1.0 for k, a in exact)):
+            entries = [None, None, None]
+            locked = all(coord_info[cn]["locked"] for _, _, cn in lin_t)
+            for (a, f, cn), (k, _) in zip(lin_t, exact):
+                s = float(np.sign(a[k]))
+                entries[k] = (cn, s * f.k * L, s * f.b * L)
+            ops.append(_Op("trans3", coords=tuple(entries), locked=locked, label="translation"))
+        else:
+            for a, f, cn in lin_t:
+                k, s, Q = _nearest_axis(a)
+                ops += [_const(R=Q, label="align"),
+                        _Op("slide", axis=k, coords=((cn, s * f.k * L, s * f.b * L),),
+                            locked=coord_info[cn]["locked"], label=cn),
+                        _const(R=Q.T, label="align")]
+        # rotations, body-fixed sequence
+        for i, (a, f, cn) in enumerate(rots):
+            if cn is not None and f.kind == "linear" and cn not in used_linear and f.k != 0:
+                used_linear.add(cn)
+                coord_info[cn]["rotational"] = True
+                k, s, Q = _nearest_axis(a)
+                ops += [_const(R=Q, label="align"),
+                        _Op("hinge", axis=k, coords=((cn, s * f.k, s * f.b),),
+                            locked=coord_info[cn]["locked"], label=cn),
+                        _const(R=Q.T, label="align")]
+            else:
+                v = f(0.0) if cn is None else freeze(f, cn, jname, f"rotation axis {i + 1}")
+                ops.append(_const(R=_axis_rot(v, a), label=f"fixed_{cn or 'rotation'}"))
+        # child body frame = C ∘ (offset of C in the child body)⁻¹
+        ops += [_const(R=Rc.T, label="child_orientation"), _const(t=-tc * L, label="child_location")]
+        return ops
+
+    # -- lower the ops to segments, merging runs of constants
+    segments: list[Segment] = [Segment(ground_name, None)]
+    seg_names: set[str] = {ground_name}
+    x0_parts: list[float] = []
+    coord_state: dict[str, tuple[int, str, float, float]] = {}
+    body_seg: dict[str, str] = {ground_name: ground_name}
+
+    def add(seg: Segment, values: Sequence[float]) -> str:
+        if seg.name in seg_names:
+            raise ModelError(f"{path}: duplicate segment name {seg.name!r} while importing")
+        segments.append(seg)
+        seg_names.add(seg.name)
+        x0_parts.extend(values)
+        return seg.name
+
+    def lower(body: str, jname: str, parent_seg: str, ops: list[_Op]) -> str:
+        cur = parent_seg
+        R_acc, t_acc = np.eye(3), np.zeros(3)
+        labels: list[str] = []
+        n_dof_seen = 0
+        n_fixed = 0
+
+        def flush(final: bool) -> None:
+            nonlocal cur, R_acc, t_acc, labels, n_fixed
+            has_t = np.linalg.norm(t_acc) > _EPS or keep_identity_constants
+            has_r = np.linalg.norm(R_acc - np.eye(3)) > 1e-12 or keep_identity_constants
+            if n_dof_seen == 0:
+                tname, rname = "location", "orientation"
+            elif final:
+                tname, rname = "child_location", "child_orientation"
+            else:
+                n_fixed += 1
+                tag = "fixed" if any(lb.startswith("fixed") for lb in labels) else "align"
+                tname, rname = f"{tag}{n_fixed}.translation", f"{tag}{n_fixed}.rotation"
+            if has_t:
+                cur = add(Segment(f"{body}.{jname}.{tname}", cur, "translation", category="constant"),
+                          list(t_acc))
+            if has_r:
+                cur = add(Segment(f"{body}.{jname}.{rname}", cur, "rotation", category="constant"),
+                          list(Rotation.from_matrix(R_acc).as_rotvec()))
+            R_acc, t_acc, labels = np.eye(3), np.zeros(3), []
+
+        for op in ops:
+            if op.kind == "const":
+                # (R_acc, t_acc) ∘ (op.R, op.t): translation in the current frame, then rotation
+                t_acc = t_acc + R_acc @ op.t
+                R_acc = R_acc @ op.R
+                labels.append(op.label)
+                continue
+            flush(final=False)
+            cat = "constant" if op.locked else "time-varying"
+            if op.kind == "trans3":
+                name = f"{body}.{jname}.translation"
+                vals = []
+                for k, (cn, sk, sb) in enumerate(op.coords):
+                    coord_state[cn] = (len(x0_parts) + k, f"{name}.offset.{'xyz'[k]}", sk, sb)
+                    vals.append(sk * coord_info[cn]["default"] + sb)
+                cur = add(Segment(name, cur, "translation", category=cat), vals)
+            else:
+                (cn, sk, sb), = op.coords
+                name = f"{body}.{cn}"
+                pname = "angle" if op.kind == "hinge" else f"length.{'xyz'[op.axis]}"
+                coord_state[cn] = (len(x0_parts), f"{name}.{pname}", sk, sb)
+                cur = add(Segment(name, cur, op.kind, axis="xyz"[op.axis], category=cat),
+                          [sk * coord_info[cn]["default"] + sb])
+            n_dof_seen += 1
+        flush(final=True)
+        return cur
+
+    pending = dict(child_of)
+    order: list[str] = []
+    while pending:
+        ready = [b for b, v in pending.items() if v[3] in body_seg]
+        if not ready:
+            raise OsimFormatError(f"{path}: bodies {sorted(pending)} are not connected to {ground_name!r} "
+                                  f"through the JointSet")
+        for b in ready:
+            jname, j, where, pb, Rp, tp, Rc, tc = pending.pop(b)
+            body_seg[b] = lower(b, jname, body_seg[pb], chain(jname, j, where, Rp, tp, Rc, tc))
+            order.append(b)
+    for b in bodies:
+        if b not in body_seg:
+            notes.append(f"body {b!r} has no joint and is left out")
+
+    # -- markers
+    mk_el = model_el.find("./MarkerSet/objects")
+    if marker_set is not None:
+        ms_root = ET.parse(marker_set).getroot()
+        mk_el = ms_root.find(".//MarkerSet/objects")
+        if mk_el is None:
+            raise OsimFormatError(f"{marker_set}: no <MarkerSet><objects> element")
+    all_markers: dict[str, tuple[str, np.ndarray, np.ndarray]] = {}
+    for m in (mk_el if mk_el is not None else []):
+        if m.tag != "Marker":
+            continue
+        mname = m.get("name")
+        where = f"marker {mname!r}"
+        pref = _socket(m, "parent_frame") or _text(m, "body")
+        if pref is None:
+            raise OsimFormatError(f"{path}: {where}: no <socket_parent_frame>")
+        b, R0, t0 = resolve(pref, {}, where)
+        loc = _vec(_text(m, "location"), 3, f"{where} location", path)
+        all_markers[mname] = (b, R0, t0 + R0 @ loc)
+    if markers is None:
+        markers = list(all_markers)
+    missing = [m for m in markers if m not in all_markers]
+    if missing:
+        raise ModelError(f"{path}: markers {missing} are not in the model's marker set "
+                         f"(it has {list(all_markers)})")
+    for mname in markers:
+        b, _, loc = all_markers[mname]
+        if b not in body_seg:
+            raise ModelError(f"{path}: marker {mname!r} is on body {b!r}, which is not in the tree")
+        sname = mname if mname not in seg_names else f"marker.{mname}"
+        add(Segment(sname, body_seg[b], "translation", category="constant", sensor="position"), list(loc * L))
+
+    kin = KinematicModel.from_segments(segments)
+    x0 = np.asarray(x0_parts, float)
+    assert x0.size == kin.nX
+    maps = []
+    for cn in coord_order:
+        info = coord_info[cn]
+        if cn in coord_state:
+            idx, sname, sk, sb = coord_state[cn]
+            assert kin.state_names[idx] == sname, (kin.state_names[idx], sname)
+            maps.append(CoordinateMapping(cn, info["joint"], idx, sname, sk, sb, bool(info["rotational"]),
+                                          info["locked"], info["default"]))
+        else:
+            notes.append(f"coordinate {cn!r} has no state entry (it drives only frozen axes)")
+            maps.append(CoordinateMapping(cn, info["joint"], None, None, 1.0, 0.0,
+                                          bool(info["rotational"]), info["locked"], info["default"]))
+    return OsimImport(kin, x0, tuple(maps), tuple(markers), body_seg, length_unit, tuple(notes), str(path))
