@@ -137,6 +137,11 @@ def test_collinear_slides_only_sum_identifiable():
     assert d.compensation_names == ()  # no time-varying entry is needed to absorb it
     assert "upper.length.x + lower.length.x" in d.explanation and "difference" in d.explanation
     assert "Full SysID FAILED (null space dim 1)" in str(rep)
+    # canonical: sign and order do not depend on the random postures, despite the ±1/√2 tie
+    for seed in range(20):
+        other = observability(m, seed=seed).full.directions[0]
+        np.testing.assert_allclose(other.vector, d.vector, atol=1e-12)
+        assert other.names == d.names
 
 
 def test_coaxial_hinges_fail_estimation():
@@ -292,9 +297,16 @@ def test_recording_identifiability_smoother(hand, hand_recording):
     res = smooth(hand, Y, pr, mode=3)
     rep = recording_identifiability(hand, Y, pr, method="smoother")
     np.testing.assert_allclose(rep.posterior_std, np.sqrt(np.diag(res.W_covariance)), rtol=1e-9)
+    assert len(rep.names) == 47 and all(n in str(rep) for n in rep.names)
+    np.testing.assert_allclose(rep.prior_std, 10.0)
+    # the weakest directions of the smoother's information are the structural null space
+    perp = [rep.names.index(f"{mk}.offset.{c}") for mk in ("seg17", "seg22") for c in "yz"]
+    for w in rep.weakest[:2]:
+        assert np.linalg.norm(np.delete(w.vector, perp)) < 0.2
+        assert w.variance_ratio > 0.95
     approx = recording_identifiability(hand, Y, pr, method="independent-frames")
-    # ignoring the Brownian coupling only loses information: broadly larger stds
-    assert np.median(approx.posterior_std / rep.posterior_std) > 0.9
+    assert set(approx.unidentified_names) == set(rep.unidentified_names)
+    assert 0.7 < np.median(approx.posterior_std / rep.posterior_std) < 1.5
 
 
 # --------------------------------------------------------------------------- design
@@ -326,3 +338,19 @@ def test_rank_candidates_hand(hand, hand_recording):
     assert "goniometer on seg9" in str(r)
     with pytest.raises(OptionError, match="hinge"):
         rank_candidates(hand, [Goniometer("seg6")], pr, X, observed=obs)
+
+
+# --------------------------------------------------------------------------- notebook
+def test_notebook_executes(data_dir):
+    """notebooks/observability.ipynb runs headless (it only calls the package)."""
+    nbformat = pytest.importorskip("nbformat")
+    nbclient = pytest.importorskip("nbclient")
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "notebooks" / "observability.ipynb"
+    nb = nbformat.read(str(path), as_version=4)
+    nbclient.NotebookClient(nb, timeout=600, kernel_name="python3",
+                            resources={"metadata": {"path": str(path.parent)}}).execute()
+    text = "".join(o.get("text", "") for c in nb.cells if c.cell_type == "code"
+                   for o in c.get("outputs", []))
+    assert "Full SysID FAILED (null space dim 2)" in text

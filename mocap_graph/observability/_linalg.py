@@ -11,7 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["null_space", "batched_rank", "canonical_basis", "orthonormalize", "uncompensable_part"]
+__all__ = ["null_space", "batched_rank", "canonical_basis", "orthonormalize", "uncompensable_part",
+           "largest_loading_sign"]
 
 
 def _column_scale(A: np.ndarray) -> np.ndarray:
@@ -119,9 +120,18 @@ def canonical_basis(N: np.ndarray, tol: float = 1e-9) -> np.ndarray:
     M[np.abs(M) <= tol * max(1.0, float(np.abs(M).max()))] = 0.0
     M = M[:row]
     M /= np.linalg.norm(M, axis=1, keepdims=True)
-    big = np.argmax(np.abs(M), axis=1)
-    M *= np.sign(M[np.arange(M.shape[0]), big])[:, None]
+    M *= largest_loading_sign(M.T)[:, None]
     return M.T
+
+
+def largest_loading_sign(V: np.ndarray, tie: float = 1e-9) -> np.ndarray:
+    """(k,) signs making each column of V (n, k) have a positive largest loading. Loadings within
+    ``tie`` (relative) of the largest count as ties, broken by parameter order, so that equal and
+    opposite loadings (±1/√2) get a sign that does not depend on rounding."""
+    a = np.abs(V)
+    first = np.argmax(a >= (1.0 - tie) * a.max(axis=0, keepdims=True), axis=0)
+    sg = np.sign(V[first, np.arange(V.shape[1])])
+    return np.where(sg == 0, 1.0, sg)
 
 
 def uncompensable_part(Jp: np.ndarray, Jw: np.ndarray, rank_tol: float) -> np.ndarray:

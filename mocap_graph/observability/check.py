@@ -335,7 +335,8 @@ def _explain(model: KinematicModel, d: NullDirection, test: str, sample: int | N
 
 # --------------------------------------------------------------------------- the tests
 def _named(model, vec, names, tol):
-    order = np.argsort(-np.abs(vec), kind="stable")
+    # sort by magnitude, rounded so that ties (±1/√2) keep parameter order whatever the rounding
+    order = np.argsort(-np.round(np.abs(vec), 9), kind="stable")
     keep = [i for i in order if abs(vec[i]) > tol]
     return tuple(names[i] for i in keep), tuple(float(vec[i]) for i in keep)
 

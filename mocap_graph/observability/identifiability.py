@@ -31,8 +31,11 @@ Where the posterior comes from:
       Λ ≈ Σ₀⁻¹ + Σ_k J̃_wkᵀ J̃_wk,     J̃_wk = (I - Q_k Q_kᵀ) V_k^{-½} J_wk,   Q_k = orth(V_k^{-½} J_pk)
 
   over each frame's observed rows. Ignoring the Brownian coupling of successive frames
-  discards information, so this is conservative (posterior stds at least as large as the
-  smoother's, up to the difference in linearisation point).
+  discards information, but the linearisation point (the filter's, not the smoother's MAP) also
+  differs, so it is not a bound: on the hand recording its posterior stds are within ±20% of the
+  smoother's for most constants, up to ~15x larger for a few (the index-finger middle-phalanx
+  markers), and it flags the same two constants as unidentified. Use it for design studies and
+  quick looks; use the smoother for reported numbers.
 """
 
 from __future__ import annotations
@@ -46,7 +49,7 @@ from ..errors import DataShapeError, OptionError
 from ..model import KinematicModel
 from ..priors import Priors, check_priors
 from ..residuals import check_measurements
-from ._linalg import canonical_basis, uncompensable_part
+from ._linalg import canonical_basis, largest_loading_sign, uncompensable_part
 from .check import _combo, noise_free_jacobians
 
 __all__ = [
@@ -216,13 +219,12 @@ def identifiability(model: KinematicModel, prior_covariance, *, posterior_covari
     null = np.flatnonzero(lam <= null_tol * max(float(lam.max(initial=0.0)), 1e-300))
     if null.size > 1:
         V[:, null] = canonical_basis(V[:, null])
-    big = np.argmax(np.abs(V), axis=0)
-    V *= np.sign(V[big, np.arange(nW)])[None, :]
+    V *= largest_loading_sign(V)[None, :]
     names = tuple(model.state_names[i] for i in model.constant_indices)
     weakest = []
     for j in range(min(n_weakest, nW)):
         v = V[:, j]
-        order = np.argsort(-np.abs(v), kind="stable")
+        order = np.argsort(-np.round(np.abs(v), 9), kind="stable")
         keep = [i for i in order if abs(v[i]) > loading_tol]
         weakest.append(WeakDirection(float(lam[j]), float(1.0 / (1.0 + max(lam[j], 0.0))), v,
                                      tuple(names[i] for i in keep), tuple(float(v[i]) for i in keep)))
@@ -293,7 +295,7 @@ def recording_identifiability(model: KinematicModel, Y, priors: Priors, *,
     ``method="smoother"`` runs the batch factor-graph smoother
     (``mocap_graph.graph.smooth(model, Y, priors, mode=3)``, imported lazily) and uses its
     ``W_covariance``; ``method="independent-frames"`` uses the filter-linearised approximation
-    of :func:`frames_information` (frames treated as independent; fast, conservative).
+    of :func:`frames_information` (frames treated as independent; fast, approximate).
     """
     Y = check_measurements(model, Y)
     if method == METHOD_SMOOTHER:
