@@ -1,0 +1,519 @@
+"""The factor graph of a trial (or of several trials of one subject) and its linearisation.
+
+Variables (DESIGN §7): ``X_k`` — the active time-varying entries at frame k, one per frame and
+trial — and ``W`` — the active constant entries, one for all frames and trials. Entries that
+``mode`` does not estimate are fixed at ``x0``.
+
+Factors, each a whitened residual ``e`` with cost ``½‖e‖²``:
+
+- prior on the constants: ``e = L_w⁻¹ (W - x0_w)``, ``L_w L_wᵀ = C_ww``;
+- prior on each trial's first frame given the constants:
+  ``e = L_c⁻¹ (X_1 - x0_p - K (W - x0_w))`` with ``K = C_pw C_ww⁻¹``,
+  ``L_c L_cᵀ = C_pp - K C_wp``; together the two are the joint prior ``N(x0, C)`` with
+  ``C = S0 + R`` on the active entries (conditioned on the inactive ones at ``x0``). Splitting it
+  lets several trials share one prior on ``W``;
+- Brownian motion: ``e = L_Q⁻¹ (X_{k+1} - X_k)``, ``Q = R`` on the active time-varying entries;
+- measurement, per frame: ``e = L_V⁻¹ r`` over the rows observed in that frame (DESIGN §3),
+  ``L_V L_Vᵀ = V`` restricted to those rows.
+
+The objective is the negative log posterior up to a constant, ``F = ½ Σ ‖e‖²``.
+
+Two equivalent ways to linearise:
+
+- :func:`build_nonlinear_graph` makes a ``gtsam.NonlinearFactorGraph`` of ``CustomFactor`` s —
+  the general, extensible form (add your own factors, robust noise models);
+- :meth:`GraphProblem.linearize` builds the same ``GaussianFactorGraph`` in bulk: Jacobians of all
+  frames from one compiled call, one ``JacobianFactor`` per frame (its Brownian and measurement
+  rows stacked). It avoids one Python callback per factor (~10 µs each plus the Jacobian) and is
+  what the solvers use. ``tests/test_graph_factors.py`` checks that both give the same
+  information matrix.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import gtsam
+import numpy as np
+import scipy.linalg
+
+from ..errors import DataShapeError, OptionError
+from ..kinematics import kernel_arrays
+from ..model import Category, KinematicModel
+from ..priors import Priors, check_priors
+from ..residuals import _residual_batch, check_measurements
+
+__all__ = ["GraphProblem", "RobustLoss", "build_nonlinear_graph", "W_KEY"]
+
+#: Key of the constants' variable; frame variables are 0 .. (total frames - 1).
+W_KEY = 2**62
+
+
+def _chol_inv(C: np.ndarray, what: str, names) -> np.ndarray:
+    """``L⁻¹`` for ``C = L Lᵀ``; a clear error naming the entry when ``C`` is not positive definite."""
+    if C.size == 0:
+        return np.zeros((0, 0))
+    d = np.diag(C)
+    if np.any(d <= 0):
+        i = int(np.flatnonzero(d <= 0)[0])
+        raise OptionError(f"{what} must be positive definite: the variance of {names[i]!r} is {d[i]:g}. "
+                          "The smoother needs a positive prior and Brownian variance for every "
+                          "estimated entry; give it one, or fix the entry (mode) or make it constant.")
+    try:
+        L = np.linalg.cholesky(C)
+    except np.linalg.LinAlgError:
+        raise OptionError(f"{what} is not positive definite") from None
+    return scipy.linalg.solve_triangular(L, np.eye(C.shape[0]), lower=True)
+
+
+@dataclass(frozen=True)
+class RobustLoss:
+    """A robust loss on each sensor's whitened residual (iteratively reweighted).
+
+    ``kind``: ``"huber"`` or ``"cauchy"``; ``scale``: the threshold ``k`` in units of the noise
+    standard deviation, applied to ``|e_s|``, the norm of a sensor's whitened residual.
+    Huber ``ρ(u) = u²/2`` for ``u ≤ k``, ``k u - k²/2`` beyond; Cauchy ``ρ(u) = k²/2 log(1 + u²/k²)``.
+    """
+
+    kind: str = "huber"
+    scale: float = 3.0
+
+    def __post_init__(self) -> None:
+        if self.kind not in ("huber", "cauchy"):
+            raise OptionError(f"robust loss kind must be 'huber' or 'cauchy', got {self.kind!r}")
+        if self.scale <= 0:
+            raise OptionError(f"robust loss scale must be positive, got {self.scale}")
+
+    def rho(self, u: np.ndarray) -> np.ndarray:
+        k = self.scale
+        if self.kind == "huber":
+            return np.where(u <= k, 0.5 * u**2, k * u - 0.5 * k**2)
+        return 0.5 * k**2 * np.log1p((u / k) ** 2)
+
+    def weight(self, u: np.ndarray) -> np.ndarray:
+        """IRLS weight ``ρ'(u)/u``."""
+        k = self.scale
+        if self.kind == "huber":
+            return np.where(u <= k, 1.0, k / np.maximum(u, 1e-300))
+        return 1.0 / (1.0 + (u / k) ** 2)
+
+
+@dataclass(eq=False)
+class Linearization:
+    """Whitened residuals and Jacobians of every frame at one linearisation point.
+
+    ``e_meas`` (T, nR), ``A_meas`` (T, nR, nPa), ``B_meas`` (T, nR, nWa): measurement rows (zero
+    on unobserved rows); ``weights`` (T, nS) robust weights (ones without a robust loss).
+    """
+
+    e_meas: np.ndarray
+    A_meas: np.ndarray
+    B_meas: np.ndarray
+    weights: np.ndarray
+    prediction: np.ndarray
+    residual: np.ndarray
+
+
+@dataclass(eq=False)
+class GraphProblem:
+    """One subject: a model, priors, ``mode`` and one or more trials sharing the constants.
+
+    ``Ys`` is a list of (T_i, nY) measurement arrays. Frame variables are numbered trial after
+    trial (frame j of trial i has key ``offsets[i] + j``); the constants have key :data:`W_KEY`.
+    Build with :meth:`create`.
+    """
+
+    model: KinematicModel
+    priors: Priors
+    mode: int
+    Ys: list[np.ndarray]
+    robust: RobustLoss | None = None
+    # computed in create()
+    p_idx: np.ndarray = field(default=None, repr=False)  # active time-varying state indices
+    w_idx: np.ndarray = field(default=None, repr=False)  # active constant state indices
+    offsets: np.ndarray = field(default=None, repr=False)
+    Lw_inv: np.ndarray = field(default=None, repr=False)
+    Lc_inv: np.ndarray = field(default=None, repr=False)
+    K: np.ndarray = field(default=None, repr=False)
+    LQ_inv: np.ndarray = field(default=None, repr=False)
+    x0: np.ndarray = field(default=None, repr=False)
+    _whiten: list = field(default=None, repr=False)
+
+    # ------------------------------------------------------------------ construction
+    @classmethod
+    def create(cls, model: KinematicModel, Ys, priors: Priors, *, mode: int = 3,
+               robust: RobustLoss | None = None) -> "GraphProblem":
+        if isinstance(Ys, np.ndarray):
+            Ys = [Ys]
+        Ys = [check_measurements(model, Y) for Y in Ys]
+        if not Ys:
+            raise DataShapeError("no trials given")
+        pr = check_priors(model, priors)
+        active = model.active_mask(mode)
+        tv = model.state_type == Category.TIME_VARYING
+        p_idx = np.flatnonzero(active & tv)
+        w_idx = np.flatnonzero(active & ~tv)
+        inact = np.flatnonzero(~active)
+        names = model.state_names
+        C = pr.S0 + pr.R
+        A = np.concatenate([p_idx, w_idx])
+        C_AA = C[np.ix_(A, A)]
+        if inact.size:
+            # condition the prior on the inactive entries being exactly at x0 (mean unchanged)
+            C_AI = C[np.ix_(A, inact)]
+            C_II = C[np.ix_(inact, inact)]
+            if np.any(C_AI != 0):
+                C_AA = C_AA - C_AI @ np.linalg.solve(C_II, C_AI.T)
+        npa = p_idx.size
+        C_pp, C_pw, C_ww = C_AA[:npa, :npa], C_AA[:npa, npa:], C_AA[npa:, npa:]
+        Lw_inv = _chol_inv(C_ww, "the constants' prior covariance S0 + R", [names[i] for i in w_idx])
+        if w_idx.size and npa:
+            K = C_pw @ np.linalg.inv(C_ww)
+            C_cond = C_pp - K @ C_pw.T
+        else:
+            K = np.zeros((npa, w_idx.size))
+            C_cond = C_pp
+        Lc_inv = _chol_inv(0.5 * (C_cond + C_cond.T), "the first frame's prior covariance S0 + R",
+                           [names[i] for i in p_idx])
+        Q = pr.R[np.ix_(p_idx, p_idx)]
+        LQ_inv = _chol_inv(Q, "the Brownian covariance R", [names[i] for i in p_idx])
+        if w_idx.size and np.any(pr.R[np.ix_(w_idx, w_idx)] != 0):
+            raise OptionError("R must be zero on the constants in the smoother (one variable holds "
+                              "them for all frames); make a drifting parameter time-varying instead")
+        offsets = np.concatenate([[0], np.cumsum([Y.shape[0] for Y in Ys])[:-1]]).astype(np.int64)
+        prob = cls(model=model, priors=pr, mode=int(mode), Ys=Ys, robust=robust, p_idx=p_idx,
+                   w_idx=w_idx, offsets=offsets, Lw_inv=Lw_inv, Lc_inv=Lc_inv, K=K, LQ_inv=LQ_inv,
+                   x0=pr.x0.copy())
+        prob._whiten = [prob._measurement_whitening(Y) for Y in Ys]
+        return prob
+
+    @property
+    def nPa(self) -> int:
+        return int(self.p_idx.size)
+
+    @property
+    def nWa(self) -> int:
+        return int(self.w_idx.size)
+
+    @property
+    def n_trials(self) -> int:
+        return len(self.Ys)
+
+    def frame_keys(self, trial: int) -> np.ndarray:
+        return self.offsets[trial] + np.arange(self.Ys[trial].shape[0])
+
+    def ordering(self) -> gtsam.Ordering:
+        """Frames in time order, trial after trial, then the constants last (DESIGN §7: constants
+        first is 60x slower; last keeps every clique small)."""
+        o = gtsam.Ordering()
+        if self.nPa:
+            for i in range(self.n_trials):
+                for k in self.frame_keys(i):
+                    o.push_back(int(k))
+        if self.nWa:
+            o.push_back(W_KEY)
+        return o
+
+    # ------------------------------------------------------------------ whitening of V
+    def _measurement_whitening(self, Y: np.ndarray):
+        """Per frame the whitening matrix of the observed rows, embedded in nR x nR with zero rows
+        and columns for unobserved rows. Diagonal ``V`` (the usual case) is a per-row scale.
+
+        Returns ``(scale (T, nR), None)`` for diagonal V, else ``(None, M (T, nR, nR))``.
+        """
+        m = self.model
+        V = self.priors.V
+        # observed rows do not depend on the state: evaluate the NaN pattern at x0
+        obs = _observed_rows(m, Y)
+        if np.count_nonzero(V - np.diag(np.diag(V))) == 0:
+            sd = np.sqrt(np.diag(V))
+            return np.where(obs, 1.0 / sd, 0.0), None
+        M = np.zeros((Y.shape[0], m.nR, m.nR))
+        cache: dict[bytes, np.ndarray] = {}
+        for t in range(Y.shape[0]):
+            key = obs[t].tobytes()
+            if key not in cache:
+                idx = np.flatnonzero(obs[t])
+                Mi = np.zeros((m.nR, m.nR))
+                if idx.size:
+                    Mi[np.ix_(idx, idx)] = _chol_inv(V[np.ix_(idx, idx)], "V", [m.residual_names[i] for i in idx])
+                cache[key] = Mi
+            M[t] = cache[key]
+        return None, M
+
+    # ------------------------------------------------------------------ states
+    def full_states(self, Xp: np.ndarray, w: np.ndarray) -> np.ndarray:
+        """(T, nX) full states from the active time-varying part Xp (T, nPa) and constants w."""
+        T = Xp.shape[0]
+        X = np.tile(self.x0, (T, 1))
+        X[:, self.p_idx] = Xp
+        X[:, self.w_idx] = w
+        return X
+
+    def initial_values(self, X_trials: list[np.ndarray] | None = None, w=None):
+        """Initial (Xp list, w): from full state trajectories (T_i, nX) if given, else x0."""
+        if X_trials is None:
+            Xp = [np.tile(self.x0[self.p_idx], (Y.shape[0], 1)) for Y in self.Ys]
+        else:
+            Xp = [np.ascontiguousarray(X[:, self.p_idx], dtype=float) for X in X_trials]
+        w = self.x0[self.w_idx].copy() if w is None else np.asarray(w, float)[...].copy()
+        return Xp, w
+
+    # ------------------------------------------------------------------ evaluation
+    def evaluate(self, trial: int, Xp: np.ndarray, w: np.ndarray, jacobian: bool = True) -> Linearization:
+        """Whitened measurement residuals (and Jacobians) of one trial at (Xp, w)."""
+        m = self.model
+        k = kernel_arrays(m)
+        X = self.full_states(Xp, w)
+        r, pred, J = _residual_batch(self.Ys[trial], X, k.parent, k.joint, k.axis, k.x_start,
+                                     k.x_end, k.sensor_segments, k.sensor_type, k.y_start,
+                                     k.r_start, k.nR, jacobian)
+        r0 = np.where(np.isnan(r), 0.0, r)
+        scale, M = self._whiten[trial]
+        if M is None:
+            e = r0 * scale
+        else:
+            e = np.einsum("tij,tj->ti", M, r0)
+        weights = np.ones((X.shape[0], m.n_sensors))
+        if self.robust is not None:
+            u = np.sqrt(np.add.reduceat(e**2, m.r_start, axis=1)) if m.n_sensors else weights
+            weights = self.robust.weight(u)
+        if not jacobian:
+            return Linearization(e, None, None, weights, pred, r)
+        A = J[:, :, self.p_idx]
+        B = J[:, :, self.w_idx]
+        if M is None:
+            row_scale = scale
+        else:
+            A = np.einsum("tij,tjk->tik", M, A)
+            B = np.einsum("tij,tjk->tik", M, B)
+            row_scale = np.ones_like(e)
+        if self.robust is not None:
+            sw = np.sqrt(weights)[:, m.residual_sensor]
+            e = e * sw
+            row_scale = row_scale * sw
+        A *= row_scale[:, :, None]
+        B *= row_scale[:, :, None]
+        return Linearization(e, A, B, weights, pred, r)
+
+    def prior_terms(self, Xp_first: np.ndarray, w: np.ndarray):
+        """Whitened prior residuals: (e_w (nWa,), e_c (nPa,)) at the trial's first frame."""
+        dw = w - self.x0[self.w_idx]
+        e_w = self.Lw_inv @ dw
+        e_c = self.Lc_inv @ (Xp_first - self.x0[self.p_idx] - self.K @ dw) if self.nPa else np.zeros(0)
+        return e_w, e_c
+
+    def objective_terms(self, Xp_list: list[np.ndarray], w: np.ndarray) -> dict[str, float]:
+        """The objective's parts: ``prior``, ``motion`` (Brownian) and ``measurement``, each ½‖e‖²
+        (the robust loss ρ replaces ½‖e_s‖² per sensor when set)."""
+        m = self.model
+        out = {"prior": 0.0, "motion": 0.0, "measurement": 0.0}
+        e_w, _ = self.prior_terms(np.zeros(self.nPa), w)
+        out["prior"] += 0.5 * float(e_w @ e_w)
+        for i, Xp in enumerate(Xp_list):
+            if self.nPa:
+                _, e_c = self.prior_terms(Xp[0], w)
+                out["prior"] += 0.5 * float(e_c @ e_c)
+                d = np.diff(Xp, axis=0) @ self.LQ_inv.T
+                out["motion"] += 0.5 * float(np.sum(d**2))
+            lin = self.evaluate(i, Xp, w, jacobian=False)
+            if self.robust is None or m.n_sensors == 0:
+                out["measurement"] += 0.5 * float(np.sum(lin.e_meas**2))
+            else:
+                u = np.sqrt(np.add.reduceat(lin.e_meas**2, m.r_start, axis=1))
+                out["measurement"] += float(np.sum(self.robust.rho(u)))
+        return out
+
+    def objective(self, Xp_list: list[np.ndarray], w: np.ndarray) -> float:
+        """``F`` = negative log posterior up to a constant."""
+        return float(sum(self.objective_terms(Xp_list, w).values()))
+
+    def per_frame_cost(self, trial: int, Xp: np.ndarray, w: np.ndarray) -> np.ndarray:
+        """(T,) each frame's share of ``F``: its measurement term, the Brownian term linking it
+        to the previous frame, and (first frame) the prior; the constants' prior goes to the first
+        frame of the first trial. Sums to ``F`` over frames and trials (without a robust loss)."""
+        lin = self.evaluate(trial, Xp, w, jacobian=False)
+        c = 0.5 * np.sum(lin.e_meas**2, axis=1)
+        if self.nPa:
+            d = np.diff(Xp, axis=0) @ self.LQ_inv.T
+            c[1:] += 0.5 * np.sum(d**2, axis=1)
+        e_w, e_c = self.prior_terms(Xp[0] if self.nPa else np.zeros(0), w)
+        c[0] += 0.5 * float(e_c @ e_c) + (0.5 * float(e_w @ e_w) if trial == 0 else 0.0)
+        return c
+
+    # ------------------------------------------------------------------ bulk linearisation
+    def linearize(self, Xp_list: list[np.ndarray], w: np.ndarray) -> gtsam.GaussianFactorGraph:
+        """The Gauss-Newton linear system at (Xp, w) as a ``GaussianFactorGraph`` in the deltas.
+
+        Per frame one ``JacobianFactor`` ``‖A δ - b‖²`` with ``b = -e``: on (X_{k-1}, X_k, W)
+        stacking the Brownian rows ``[-L_Q⁻¹, L_Q⁻¹, 0]`` and the measurement rows
+        ``[0, L_V⁻¹ J_p, L_V⁻¹ J_w]``; the first frame carries the prior on X_1 given W instead of
+        the Brownian rows. One more factor holds the constants' prior.
+        """
+        g = gtsam.GaussianFactorGraph()
+        npa, nwa = self.nPa, self.nWa
+        if nwa:
+            e_w, _ = self.prior_terms(np.zeros(npa), w)
+            g.add(gtsam.JacobianFactor(W_KEY, self.Lw_inv, -e_w, gtsam.noiseModel.Unit.Create(nwa)))
+        nR = self.model.nR
+        Zr = np.zeros((nR, npa))
+        Zq = np.zeros((npa, nwa))
+        for i, Xp in enumerate(Xp_list):
+            lin = self.evaluate(i, Xp, w)
+            keys = self.frame_keys(i)
+            T = Xp.shape[0]
+            if npa == 0:
+                unit = gtsam.noiseModel.Unit.Create(nR)
+                for t in range(T):
+                    g.add(gtsam.JacobianFactor(W_KEY, lin.B_meas[t], -lin.e_meas[t], unit))
+                continue
+            # first frame: prior on X_1 given W, then its measurement rows
+            _, e_c = self.prior_terms(Xp[0], w)
+            unit0 = gtsam.noiseModel.Unit.Create(npa + nR)
+            A0 = np.vstack([self.Lc_inv, lin.A_meas[0]])
+            b0 = -np.concatenate([e_c, lin.e_meas[0]])
+            if nwa:
+                B0 = np.vstack([-self.Lc_inv @ self.K, lin.B_meas[0]])
+                g.add(gtsam.JacobianFactor(int(keys[0]), A0, W_KEY, B0, b0, unit0))
+            else:
+                g.add(gtsam.JacobianFactor(int(keys[0]), A0, b0, unit0))
+            if T == 1:
+                continue
+            # frames 2..T: Brownian rows on (X_{k-1}, X_k) stacked on measurement rows
+            e_b = np.diff(Xp, axis=0) @ self.LQ_inv.T  # (T-1, npa)
+            Aprev = np.vstack([-self.LQ_inv, Zr])
+            unit = gtsam.noiseModel.Unit.Create(npa + nR)
+            top_cur = self.LQ_inv
+            for t in range(1, T):
+                Acur = np.vstack([top_cur, lin.A_meas[t]])
+                b = -np.concatenate([e_b[t - 1], lin.e_meas[t]])
+                if nwa:
+                    Bt = np.vstack([Zq, lin.B_meas[t]])
+                    g.add(gtsam.JacobianFactor(int(keys[t - 1]), Aprev, int(keys[t]), Acur, W_KEY, Bt, b, unit))
+                else:
+                    g.add(gtsam.JacobianFactor(int(keys[t - 1]), Aprev, int(keys[t]), Acur, b, unit))
+        return g
+
+
+def _observed_rows(model: KinematicModel, Y: np.ndarray) -> np.ndarray:
+    """(T, nR) rows observed in each frame: the NaN pattern of the residual (DESIGN §3), which
+    depends on the measurements only."""
+    k = kernel_arrays(model)
+    X = np.tile(np.zeros(model.nX), (1, 1))
+    # the NaN pattern of r depends on y only, so any finite state gives it
+    X = np.ascontiguousarray(np.broadcast_to(X, (Y.shape[0], model.nX)))
+    r, _, _ = _residual_batch(Y, X, k.parent, k.joint, k.axis, k.x_start, k.x_end,
+                              k.sensor_segments, k.sensor_type, k.y_start, k.r_start, k.nR, False)
+    return ~np.isnan(r)
+
+
+# ---------------------------------------------------------------------- the CustomFactor graph
+def build_nonlinear_graph(problem: GraphProblem, Xp_list: list[np.ndarray], w: np.ndarray,
+                          robust_noise: bool = True) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values]:
+    """The problem as a ``gtsam.NonlinearFactorGraph`` of ``CustomFactor`` s plus initial ``Values``.
+
+    One measurement factor per frame (per sensor when a robust loss is set, wrapped in a GTSAM
+    robust noise model), Brownian and prior factors as in the module docstring. Useful for
+    extending the model with factors of your own and for checking the bulk linearisation;
+    solving it with GTSAM's nonlinear optimizers works but pays a Python callback per factor.
+    """
+    m = problem.model
+    npa, nwa = problem.nPa, problem.nWa
+    g = gtsam.NonlinearFactorGraph()
+    vals = gtsam.Values()
+    if nwa:
+        vals.insert(W_KEY, np.asarray(w, float))
+    x0w = problem.x0[problem.w_idx]
+    x0p = problem.x0[problem.p_idx]
+
+    def _check(H, shapes):
+        for h, s in zip(H, shapes):
+            assert h.shape == s, f"Jacobian shape {h.shape}, expected {s}"  # GTSAM would not check
+
+    if nwa:
+        Lw = problem.Lw_inv
+
+        def prior_w(this, v, H):
+            e = Lw @ (v.atVector(W_KEY) - x0w)
+            if H is not None:
+                H[0] = Lw.copy()
+                _check(H, [(nwa, nwa)])
+            return e
+
+        g.add(gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(nwa), [W_KEY], prior_w))
+    for i, Xp in enumerate(Xp_list):
+        keys = [int(k) for k in problem.frame_keys(i)]
+        for t, k in enumerate(keys):
+            if npa:
+                vals.insert(k, np.asarray(Xp[t], float))
+        if npa:
+            Lc, K = problem.Lc_inv, problem.K
+            if nwa:
+                def prior_c(this, v, H, k0=keys[0]):
+                    dw = v.atVector(W_KEY) - x0w
+                    e = Lc @ (v.atVector(k0) - x0p - K @ dw)
+                    if H is not None:
+                        H[0] = Lc.copy()
+                        H[1] = -Lc @ K
+                        _check(H, [(npa, npa), (npa, nwa)])
+                    return e
+                g.add(gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(npa), [keys[0], W_KEY], prior_c))
+            else:
+                def prior_c1(this, v, H, k0=keys[0]):
+                    e = Lc @ (v.atVector(k0) - x0p)
+                    if H is not None:
+                        H[0] = Lc.copy()
+                    return e
+                g.add(gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(npa), [keys[0]], prior_c1))
+            LQ = problem.LQ_inv
+            for a, b in zip(keys[:-1], keys[1:]):
+                def brown(this, v, H, a=a, b=b):
+                    e = LQ @ (v.atVector(b) - v.atVector(a))
+                    if H is not None:
+                        H[0] = -LQ
+                        H[1] = LQ.copy()
+                        _check(H, [(npa, npa), (npa, npa)])
+                    return e
+                g.add(gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(npa), [a, b], brown))
+        for t, k in enumerate(keys):
+            sensors = range(m.n_sensors) if (problem.robust is not None and robust_noise) else [None]
+            for s in sensors:
+                fk = ([k] if npa else []) + ([W_KEY] if nwa else [])
+                rows = slice(None) if s is None else m.sensor_r_rows(s)
+
+                def meas(this, v, H, i=i, t=t, k=k, rows=rows):
+                    xp = v.atVector(k)[None, :] if npa else np.zeros((1, 0))
+                    wv = v.atVector(W_KEY) if nwa else np.zeros(0)
+                    lin = _single_frame(problem, i, t, xp, wv)
+                    e = lin.e_meas[0, rows]
+                    if H is not None:
+                        j = 0
+                        if npa:
+                            H[j] = lin.A_meas[0, rows]
+                            j += 1
+                        if nwa:
+                            H[j] = lin.B_meas[0, rows]
+                        _check(H, [(e.size, npa)] * (1 if npa else 0) + [(e.size, nwa)] * (1 if nwa else 0))
+                    return e
+
+                nrow = m.nR if s is None else rows.stop - rows.start
+                noise = gtsam.noiseModel.Unit.Create(nrow)
+                if s is not None:
+                    est = (gtsam.noiseModel.mEstimator.Huber.Create(problem.robust.scale)
+                           if problem.robust.kind == "huber"
+                           else gtsam.noiseModel.mEstimator.Cauchy.Create(problem.robust.scale))
+                    noise = gtsam.noiseModel.Robust.Create(est, noise)
+                g.add(gtsam.CustomFactor(noise, fk, meas))
+    return g, vals
+
+
+def _single_frame(problem: GraphProblem, trial: int, t: int, xp: np.ndarray, w: np.ndarray) -> Linearization:
+    """Unweighted whitened residual of one frame (robust weights are the noise model's job here)."""
+    saved = problem.robust
+    sub = GraphProblem(problem.model, problem.priors, problem.mode, [problem.Ys[trial][t:t + 1]],
+                       None, problem.p_idx, problem.w_idx, np.zeros(1, np.int64), problem.Lw_inv,
+                       problem.Lc_inv, problem.K, problem.LQ_inv, problem.x0)
+    sc, M = problem._whiten[trial]
+    sub._whiten = [(None if sc is None else sc[t:t + 1], None if M is None else M[t:t + 1])]
+    del saved
+    return sub.evaluate(0, xp, w)

@@ -1,0 +1,306 @@
+"""Batch smoothing: the MAP of all frames (and the shared constants) given all the data, with
+marginal covariances of every frame and of the constants.
+
+Solve: Gauss-Newton on the factor graph of :mod:`.factors` — linearise in bulk, eliminate with
+GTSAM (frames in time order, constants last), back-substitute, then a backtracking line search on
+the true objective ``F`` (halving until ``F`` decreases). Stops when the relative decrease of
+``F`` is below ``rel_tol`` or after ``max_iter`` iterations. GTSAM's own nonlinear optimizers
+would copy all values on every Python callback (about 30x slower here, DESIGN §7).
+
+Initialisation (``init``):
+
+- ``"filter"`` (default): the Gauss-Newton filter on the first trial gives the constants (its
+  last frame, where they have converged); then the EKF with those constants fixed gives every
+  trial's motion. This is the paper's two-pass procedure, used only as a starting point.
+- ``"x0"``: every frame at the prior mean (needs more iterations; fine for mild problems).
+- or an explicit list of (T_i, nX) state trajectories via ``smooth(..., X_init=...)``.
+
+Marginals: :func:`.marginals.backward_covariances` on the conditionals of the final elimination.
+In the linear-Gaussian case the result equals a Kalman filter followed by a Rauch-Tung-Striebel
+smoother (``tests/test_graph_linear.py``).
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .._threads import single_threaded_blas
+from ..errors import OptionError
+from ..filters import run_filter
+from ..model import KinematicModel
+from ..priors import Priors
+from ..results import Estimate
+from .factors import W_KEY, GraphProblem, RobustLoss
+from .marginals import backward_covariances, conditionals_from_bayes_net
+
+__all__ = ["SmootherConfig", "IterationRecord", "SmootherResult", "smooth", "smooth_trials",
+           "solve_problem"]
+
+
+@dataclass(frozen=True)
+class SmootherConfig:
+    """Options of the batch smoother.
+
+    ``max_iter`` (50) Gauss-Newton iterations at most; ``rel_tol`` (1e-6): stop when
+    ``(F_old - F_new) <= rel_tol * max(1, F_new)`` (GTSAM's own optimizers default to 1e-5; on the
+    hand recording the iterations past 1e-6 move states by ~0.01 mm, 1% of their standard error); ``max_halvings`` (30) line-search halvings;
+    ``init``: ``"filter"`` or ``"x0"``; ``marginals`` (True): compute standard errors;
+    ``robust``: a :class:`RobustLoss` per sensor, or None; ``verbose``: print one line per
+    iteration to stderr; ``callback(IterationRecord)`` called after each iteration.
+    """
+
+    max_iter: int = 50
+    rel_tol: float = 1e-6
+    max_halvings: int = 30
+    init: str = "filter"
+    marginals: bool = True
+    robust: RobustLoss | None = None
+    verbose: bool = False
+    callback: object = None
+
+    def __post_init__(self) -> None:
+        if self.init not in ("filter", "x0"):
+            raise OptionError(f"init must be 'filter' or 'x0', got {self.init!r}")
+        if self.max_iter < 0:
+            raise OptionError(f"max_iter must be >= 0, got {self.max_iter}")
+
+
+@dataclass(frozen=True)
+class IterationRecord:
+    """One Gauss-Newton iteration: objective after it, accepted step scale, largest state
+    change, and wall-clock seconds since the solve started."""
+
+    iteration: int
+    objective: float
+    step_scale: float
+    max_change: float
+    seconds: float
+
+
+@dataclass(frozen=True, eq=False)
+class SmootherResult:
+    """Smoothed trajectories and the calibration they share.
+
+    ``estimates``: one :class:`~mocap_graph.results.Estimate` per trial (``X``, ``Err`` (T, nX),
+    residuals, predictions, per-frame share of the objective, ``S_last``);
+    ``W`` (nW,) the constants (all of the model's constant entries, in state order; fixed ones at
+    ``x0``) and ``W_covariance`` (nW, nW) their marginal covariance (prior covariance for fixed
+    ones); ``objective`` the final ``F``; ``history`` the iterations; ``converged``;
+    ``timings`` seconds for ``init``, ``solve``, ``marginals``.
+    """
+
+    model: KinematicModel
+    priors: Priors
+    estimates: list[Estimate]
+    W: np.ndarray
+    W_covariance: np.ndarray
+    objective: float
+    history: list[IterationRecord]
+    converged: bool
+    timings: dict[str, float]
+    problem: GraphProblem = field(repr=False)
+
+    @property
+    def estimate(self) -> Estimate:
+        """The first (or only) trial's estimate."""
+        return self.estimates[0]
+
+    @property
+    def constant_names(self) -> tuple[str, ...]:
+        return tuple(self.model.state_names[i] for i in self.model.constant_indices)
+
+    @property
+    def W_stderr(self) -> np.ndarray:
+        return np.sqrt(np.maximum(np.diag(self.W_covariance), 0.0))
+
+    def calibration(self) -> dict[str, tuple[float, float]]:
+        """``{constant name: (value, standard error)}``."""
+        return {n: (float(v), float(s)) for n, v, s in zip(self.constant_names, self.W, self.W_stderr)}
+
+    def summary(self) -> str:
+        lines = [f"batch smoother: {len(self.estimates)} trial(s), "
+                 f"{sum(e.n_frames for e in self.estimates)} frames, objective {self.objective:.6g}, "
+                 f"{len(self.history)} iterations, {'converged' if self.converged else 'NOT converged'}, "
+                 f"{sum(self.timings.values()):.2f} s"]
+        if self.W.size:
+            lines.append(f"  {'constant':<28} {'value':>11} {'stderr':>10}")
+            for n, (v, s) in self.calibration().items():
+                lines.append(f"  {n:<28} {v:>11.5g} {s:>10.3g}")
+        return "\n".join(lines)
+
+
+def _filter_init(problem: GraphProblem) -> tuple[list[np.ndarray], np.ndarray]:
+    """The paper's two passes as a starting point: GN filter for the constants, then the EKF
+    with the constants fixed for each trial's motion."""
+    m, pr = problem.model, problem.priors
+    w = pr.x0[problem.w_idx].copy()
+    if problem.nWa:
+        first = run_filter(m, problem.Ys[0], pr, mode=problem.mode)
+        w = first.X[-1, problem.w_idx]
+    if problem.nPa == 0:
+        return [np.zeros((Y.shape[0], 0)) for Y in problem.Ys], w
+    x0 = pr.x0.copy()
+    x0[problem.w_idx] = w
+    pr1 = Priors(x0, pr.S0, pr.R, pr.V)
+    Xp = [np.ascontiguousarray(run_filter(m, Y, pr1, mode=1, ekf=True).X[:, problem.p_idx]) for Y in problem.Ys]
+    return Xp, w
+
+
+def solve_problem(problem: GraphProblem, config: SmootherConfig | None = None,
+                  X_init: list[np.ndarray] | None = None, w_init=None) -> SmootherResult:
+    """Gauss-Newton on ``problem`` then marginals; see the module docstring."""
+    with single_threaded_blas():
+        return _solve_problem(problem, config, X_init, w_init)
+
+
+def _solve_problem(problem, config, X_init, w_init) -> SmootherResult:
+    cfg = config or SmootherConfig()
+    t0 = time.perf_counter()
+    if X_init is not None:
+        Xp, w = problem.initial_values(X_init, w_init)
+        if w_init is None and problem.nWa:
+            w = np.asarray(X_init[0])[-1, problem.w_idx].copy()
+    elif cfg.init == "filter":
+        Xp, w = _filter_init(problem)
+    else:
+        Xp, w = problem.initial_values()
+    t_init = time.perf_counter() - t0
+    t1 = time.perf_counter()
+    ordering = problem.ordering()
+    F = problem.objective(Xp, w)
+    history: list[IterationRecord] = []
+    converged = cfg.max_iter == 0
+    for it in range(1, cfg.max_iter + 1):
+        gfg = problem.linearize(Xp, w)
+        delta = gfg.eliminateSequential(ordering).optimize()
+        dX = [np.array([delta.at(int(k)) for k in problem.frame_keys(i)]).reshape(Xp[i].shape)
+              if problem.nPa else np.zeros_like(Xp[i]) for i in range(problem.n_trials)]
+        dw = delta.at(W_KEY) if problem.nWa else np.zeros(0)
+        s = 1.0
+        accepted = False
+        for _ in range(cfg.max_halvings + 1):
+            Xn = [x + s * d for x, d in zip(Xp, dX)]
+            wn = w + s * dw
+            Fn = problem.objective(Xn, wn)
+            if Fn <= F:
+                accepted = True
+                break
+            s *= 0.5
+        if not accepted:
+            converged = True  # no descent along the Gauss-Newton direction: a (local) minimum
+            break
+        change = max([float(np.abs(d).max()) if d.size else 0.0 for d in dX] + [float(np.abs(dw).max()) if dw.size else 0.0]) * s
+        dec = F - Fn
+        Xp, w, F = Xn, wn, Fn
+        rec = IterationRecord(it, F, s, change, time.perf_counter() - t1)
+        history.append(rec)
+        if cfg.verbose:
+            print(f"  smoother iteration {it:3d}: objective {F:.10g}  step {s:.3g}  max change {change:.3g}  "
+                  f"{rec.seconds:.2f} s", file=sys.stderr)
+        if callable(cfg.callback):
+            cfg.callback(rec)
+        if dec <= cfg.rel_tol * max(1.0, abs(F)):
+            converged = True
+            break
+    t_solve = time.perf_counter() - t1
+    t2 = time.perf_counter()
+    result = _finish(problem, Xp, w, F, cfg, history, converged)
+    t_marg = time.perf_counter() - t2
+    result.timings.update({"init": t_init, "solve": t_solve, "marginals": t_marg})
+    return result
+
+
+def marginal_blocks(problem: GraphProblem, Xp: list[np.ndarray], w: np.ndarray):
+    """Marginal covariances at (Xp, w): ``(cov, cov_w, Sigma_W)`` keyed by frame key (see
+    :func:`.marginals.backward_covariances`)."""
+    gfg = problem.linearize(Xp, w)
+    bn = gfg.eliminateSequential(problem.ordering())
+    dims = {int(k): problem.nPa for i in range(problem.n_trials) for k in problem.frame_keys(i)}
+    dims[W_KEY] = problem.nWa
+    conds = conditionals_from_bayes_net(bn, dims)
+    cov, cov_w, Sig_W, _ = backward_covariances(conds, W_KEY if problem.nWa else None, dims)
+    return cov, cov_w, Sig_W
+
+
+def _inactive_variance(problem: GraphProblem, T: int) -> np.ndarray:
+    """(T, nX) variances of entries that are not estimated: the prior's, grown by R per frame as
+    in the filter (they receive no data)."""
+    pr = problem.priors
+    k = np.arange(1, T + 1)[:, None]
+    return np.diag(pr.S0)[None, :] + k * np.diag(pr.R)[None, :]
+
+
+def _finish(problem: GraphProblem, Xp, w, F, cfg: SmootherConfig, history, converged) -> SmootherResult:
+    m = problem.model
+    p, c = problem.p_idx, problem.w_idx
+    if cfg.marginals:
+        cov, cov_w, Sig_W = marginal_blocks(problem, Xp, w)
+    estimates = []
+    for i in range(problem.n_trials):
+        T = problem.Ys[i].shape[0]
+        X = problem.full_states(Xp[i], w)
+        var = _inactive_variance(problem, T)
+        S_last = np.diag(var[-1])
+        if cfg.marginals:
+            keys = problem.frame_keys(i)
+            if p.size:
+                var[:, p] = np.array([np.diag(cov[int(k)]) for k in keys])
+            if c.size:
+                var[:, c] = np.diag(Sig_W)[None, :]
+            S_last = np.diag(var[-1]).copy()
+            if p.size:
+                S_last[np.ix_(p, p)] = cov[int(keys[-1])]
+            if c.size:
+                S_last[np.ix_(c, c)] = Sig_W
+                if p.size:
+                    S_last[np.ix_(p, c)] = cov_w[int(keys[-1])]
+                    S_last[np.ix_(c, p)] = cov_w[int(keys[-1])].T
+        else:
+            var[:] = np.nan
+        lin = problem.evaluate(i, Xp[i], w, jacobian=False)
+        est = Estimate(model=m, method="batch smoother", X=X, Err=np.sqrt(np.maximum(var, 0.0)),
+                       residual=lin.residual, prediction=lin.prediction,
+                       cost=problem.per_frame_cost(i, Xp[i], w), S_last=S_last,
+                       iterations=None, info={"mode": problem.mode, "trial": i})
+        estimates.append(est)
+    ci = m.constant_indices
+    W_full = problem.x0[ci].copy()
+    Wcov = (problem.priors.S0 + problem.priors.R)[np.ix_(ci, ci)].copy()
+    pos = {int(j): n for n, j in enumerate(ci)}
+    sel = np.array([pos[int(j)] for j in c], dtype=int)
+    if sel.size:
+        W_full[sel] = w
+        if cfg.marginals:
+            Wcov[np.ix_(sel, sel)] = Sig_W
+            others = np.setdiff1d(np.arange(ci.size), sel)
+            Wcov[np.ix_(sel, others)] = 0.0
+            Wcov[np.ix_(others, sel)] = 0.0
+        else:
+            Wcov[np.ix_(sel, sel)] = np.nan
+    return SmootherResult(model=m, priors=problem.priors, estimates=estimates, W=W_full,
+                          W_covariance=Wcov, objective=F, history=history, converged=converged,
+                          timings={}, problem=problem)
+
+
+def smooth(model: KinematicModel, Y, priors: Priors, *, mode: int = 3,
+           config: SmootherConfig | None = None, X_init=None) -> SmootherResult:
+    """Batch-smooth one trial ``Y`` (T, nY): MAP of all frames and the constants, with standard
+    errors from the marginal covariances. ``X_init`` (T, nX) optionally replaces the filter
+    initialisation."""
+    cfg = config or SmootherConfig()
+    problem = GraphProblem.create(model, [Y], priors, mode=mode, robust=cfg.robust)
+    return solve_problem(problem, cfg, None if X_init is None else [np.asarray(X_init, float)])
+
+
+def smooth_trials(model: KinematicModel, Ys, priors: Priors, *, mode: int = 3,
+                  config: SmootherConfig | None = None) -> SmootherResult:
+    """Several trials of one subject (e.g. a static calibration trial and movement trials) in one
+    graph sharing the constants. ``Ys``: list of (T_i, nY). Each trial's first frame gets the
+    prior of ``priors`` on the time-varying entries; the constants' prior counts once."""
+    cfg = config or SmootherConfig()
+    problem = GraphProblem.create(model, list(Ys), priors, mode=mode, robust=cfg.robust)
+    return solve_problem(problem, cfg)
