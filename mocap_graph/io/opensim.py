@@ -269,7 +269,7 @@ def _natural_spline(x: np.ndarray, y: np.ndarray) -> Callable[[float], float]:
 def _parse_function(el: ET.Element, where: str, path: Path) -> _Func:
     tag = el.tag
     if tag == "Constant":
-        return _Func("constant", b=float(_text(el, "value", "0")))
+        return _Func("constant", b=float(_text(el, "value", "0") or 0.0))
     if tag == "LinearFunction":
         c = _vec(_text(el, "coefficients"), 2, f"{where} LinearFunction coefficients", path)
         return _Func("linear", c[0], c[1])
@@ -298,7 +298,7 @@ def _parse_function(el: ET.Element, where: str, path: Path) -> _Func:
         inner_el = list(inner)[0] if inner is not None and len(inner) else None
         if inner_el is None:
             raise OsimFormatError(f"{path}: {where} MultiplierFunction has no inner <function>")
-        return _parse_function(inner_el, where, path).scaled(float(_text(el, "scale", "1")))
+        return _parse_function(inner_el, where, path).scaled(float(_text(el, "scale", "1") or 1.0))
     raise OsimFormatError(f"{path}: {where}: transform function {tag!r} is not supported "
                           f"(supported: Constant, LinearFunction, PolynomialFunction, SimmSpline, "
                           f"NaturalCubicSpline, GCVSpline, PiecewiseLinearFunction, MultiplierFunction)")
@@ -376,11 +376,12 @@ def import_osim(path: str | Path, *, length_unit: str = "m", markers: Sequence[s
         raise OsimFormatError(f"{path}: no <JointSet> (document Version {version}); only the OpenSim 4.x "
                               f"format is supported: open and re-save the model with OpenSim 4 to convert it")
     notes: list[str] = []
-    bodies = [b.get("name") for b in model_el.iterfind("./BodySet/objects/Body")]
+    bodies = [str(b.get("name")) for b in model_el.iterfind("./BodySet/objects/Body")]
     ground = model_el.find("Ground")
     ground_name = ground.get("name", "ground") if ground is not None else "ground"
-    if model_el.find("./ConstraintSet/objects") is not None and len(model_el.find("./ConstraintSet/objects")):
-        names = [f"{c.tag} {c.get('name')}" for c in model_el.find("./ConstraintSet/objects")]
+    cons = model_el.find("./ConstraintSet/objects")
+    if cons is not None and len(cons):
+        names = [f"{c.tag} {c.get('name')}" for c in cons]
         notes.append(f"constraints ignored: {names}")
 
     joints = [j for j in (model_el.find("./JointSet/objects") or []) if isinstance(j.tag, str)]
@@ -416,9 +417,9 @@ def import_osim(path: str | Path, *, length_unit: str = "m", markers: Sequence[s
     coord_order: list[str] = []
     for j in joints:
         for c in j.iterfind("./coordinates/Coordinate"):
-            n = c.get("name")
-            coord_info[n] = dict(joint=j.get("name"), default=float(_text(c, "default_value", "0")),
-                                 locked=(_text(c, "locked", "false").lower() == "true"), rotational=None)
+            n = str(c.get("name"))
+            coord_info[n] = dict(joint=j.get("name"), default=float(_text(c, "default_value", "0") or 0.0),
+                                 locked=((_text(c, "locked", "false") or "").lower() == "true"), rotational=None)
             coord_order.append(n)
     for n in fix_at:
         if n not in coord_info:
@@ -453,7 +454,8 @@ def import_osim(path: str | Path, *, length_unit: str = "m", markers: Sequence[s
             st = j.find("SpatialTransform")
             if st is None:
                 raise OsimFormatError(f"{path}: {where}: CustomJoint without <SpatialTransform>")
-            rots, trans = [], []
+            rots: list = []
+            trans: list = []
             for ta in st.iterfind("TransformAxis"):
                 nm = ta.get("name", "")
                 a = _vec(_text(ta, "axis"), 3, f"{where} {nm} axis", path)
@@ -512,7 +514,7 @@ def import_osim(path: str | Path, *, length_unit: str = "m", markers: Sequence[s
         exact = [(int(np.argmax(np.abs(a))), a) for a, _, _ in lin_t]
         if (len(lin_t) == 3 and sorted(k for k, _ in exact) == [0, 1, 2]
                 and all(abs(a[k]) == 1.0 for k, a in exact)):
-            entries = [None, None, None]
+            entries: list = [None, None, None]
             locked = all(coord_info[cn]["locked"] for _, _, cn in lin_t)
             for (a, f, cn), (k, _) in zip(lin_t, exact):
                 s = float(np.sign(a[k]))
@@ -587,6 +589,7 @@ def import_osim(path: str | Path, *, length_unit: str = "m", markers: Sequence[s
         for op in ops:
             if op.kind == "const":
                 # (R_acc, t_acc) ∘ (op.R, op.t): translation in the current frame, then rotation
+                assert op.t is not None and op.R is not None
                 t_acc = t_acc + R_acc @ op.t
                 R_acc = R_acc @ op.R
                 labels.append(op.label)
@@ -637,7 +640,7 @@ def import_osim(path: str | Path, *, length_unit: str = "m", markers: Sequence[s
     for m in (mk_el if mk_el is not None else []):
         if m.tag != "Marker":
             continue
-        mname = m.get("name")
+        mname = str(m.get("name"))
         where = f"marker {mname!r}"
         pref = _socket(m, "parent_frame") or _text(m, "body")
         if pref is None:
@@ -667,7 +670,7 @@ def import_osim(path: str | Path, *, length_unit: str = "m", markers: Sequence[s
         if cn in coord_state:
             idx, sname, sk, sb = coord_state[cn]
             assert kin.state_names[idx] == sname, (kin.state_names[idx], sname)
-            maps.append(CoordinateMapping(cn, info["joint"], idx, sname, sk, sb, bool(info["rotational"]),
+            maps.append(CoordinateMapping(cn, info["joint"], idx, sname, float(sk), float(sb), bool(info["rotational"]),
                                           info["locked"], info["default"]))
         else:
             notes.append(f"coordinate {cn!r} has no state entry (it drives only frozen axes)")
