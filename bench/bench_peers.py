@@ -41,12 +41,12 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from mocap_graph.data import data_path  # noqa: E402
-from mocap_graph.filters import run_filter  # noqa: E402
-from mocap_graph.io import import_osim, write_biomod  # noqa: E402
-from mocap_graph.io.opensim import _axis_function  # noqa: E402
-from mocap_graph.kinematics import forward_kinematics  # noqa: E402
-from mocap_graph.priors import compressed_priors  # noqa: E402
+from mocap_graph.data import data_path
+from mocap_graph.filters import run_filter
+from mocap_graph.io import import_osim, write_biomod
+from mocap_graph.io.opensim import _axis_function
+from mocap_graph.kinematics import forward_kinematics
+from mocap_graph.priors import compressed_priors
 
 OSIM = "opensim_gait2354/subject01_simbody.osim"
 

@@ -91,7 +91,7 @@ def _vec(s):
 def _reference_markers(q):
     """OpenSim's semantics composed directly with 4x4 matrices (independent of the importer)."""
     s = SMALL
-    rot = lambda th, a: Rotation.from_rotvec(th * a / np.linalg.norm(a)).as_matrix()  # noqa: E731
+    rot = lambda th, a: Rotation.from_rotvec(th * a / np.linalg.norm(a)).as_matrix()
     P1 = _T(_euler(s["pf1"][1]), _vec(s["pf1"][0]))
     C1 = _T(_euler(s["cf1"][1]), _vec(s["cf1"][0]))
     tr = q["tx"] * np.array([1, 0, 0]) + 0.05 * np.array([0, 1, 0]) + q["tz"] * np.array([0, 0.6, 0.8])

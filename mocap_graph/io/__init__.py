@@ -21,6 +21,17 @@ from .trc import FileFormatError as FileFormatError
 from .trc import MarkerData as MarkerData
 from .trc import read_trc as read_trc
 
-__all__ = ["MarkerData", "read_trc", "read_c3d", "Coordinates", "read_mot", "CoordinateMapping",
-           "OsimImport", "import_osim", "OsimFormatError", "FileFormatError", "write_biomod",
-           "BiomodExport"]
+__all__ = [
+           "BiomodExport",
+           "CoordinateMapping",
+           "Coordinates",
+           "FileFormatError",
+           "MarkerData",
+           "OsimFormatError",
+           "OsimImport",
+           "import_osim",
+           "read_c3d",
+           "read_mot",
+           "read_trc",
+           "write_biomod",
+]

@@ -40,9 +40,9 @@ Constraints (e.g. CoordinateCouplerConstraint) are ignored and reported in the n
 from __future__ import annotations
 
 import xml.etree.ElementTree as ET
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Sequence
 
 import numpy as np
 from scipy.interpolate import CubicSpline
@@ -51,7 +51,7 @@ from scipy.spatial.transform import Rotation
 from ..errors import DataShapeError, MocapGraphError, ModelError
 from ..model import KinematicModel, Segment
 
-__all__ = ["CoordinateMapping", "OsimImport", "import_osim", "OsimFormatError"]
+__all__ = ["CoordinateMapping", "OsimFormatError", "OsimImport", "import_osim"]
 
 _LENGTH = {"m": 1.0, "cm": 100.0, "mm": 1000.0}
 _EPS = 1e-12
@@ -201,7 +201,7 @@ class _Func:
             return float(self.f(q))
         return self.k * q + self.b
 
-    def scaled(self, s: float) -> "_Func":
+    def scaled(self, s: float) -> _Func:
         if self.kind == "nonlinear":
             f = self.f
             assert f is not None

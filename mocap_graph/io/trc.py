@@ -16,15 +16,15 @@ layout of a model whose position sensors are these markers in this order.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 
 from ..errors import DataShapeError, MocapGraphError
 
-__all__ = ["MarkerData", "read_trc", "FileFormatError"]
+__all__ = ["FileFormatError", "MarkerData", "read_trc"]
 
 
 class FileFormatError(MocapGraphError, ValueError):
@@ -61,7 +61,7 @@ class MarkerData:
         """``(T, M, 3)`` view of ``Y``."""
         return self.Y.reshape(self.n_frames, self.n_markers, 3)
 
-    def select(self, labels: Sequence[str]) -> "MarkerData":
+    def select(self, labels: Sequence[str]) -> MarkerData:
         """The markers ``labels`` in that order (e.g. a model's measurement order).
 
         Raises :class:`DataShapeError` naming the labels that are not in the file.
@@ -74,7 +74,7 @@ class MarkerData:
         cols = np.array([[3 * i, 3 * i + 1, 3 * i + 2] for i in idx], dtype=int).ravel()
         return MarkerData(tuple(labels), self.Y[:, cols].copy(), self.rate, self.units, self.time)
 
-    def to_units(self, units: str) -> "MarkerData":
+    def to_units(self, units: str) -> MarkerData:
         """The same data in ``units`` (``'m'``, ``'cm'`` or ``'mm'``)."""
         if units == self.units:
             return self
