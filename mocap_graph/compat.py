@@ -28,7 +28,8 @@ from .model import KinematicModel
 from .priors import Priors, compressed_priors
 from .residuals import evaluate_residuals
 
-__all__ = ["ToolboxMap", "ToolboxInfo", "prepare", "residual", "estimate", "estimate_ekf"]
+__all__ = ["ToolboxMap", "ToolboxInfo", "prepare", "residual", "estimate", "estimate_ekf", "smooth",
+           "estimate_incremental", "check"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -141,3 +142,45 @@ def estimate_ekf(Y, x0, S0, segment, map, info, R, V):  # noqa: A002
     """The EKF (DESIGN §5) -> ``(X, Err, S, Res, Pred, Cost)``, toolbox-shaped."""
     model, Yt, pr = _filter_args(Y, x0, S0, segment, map, R, V)
     return extended_kalman_filter(model, Yt, pr, mode=map.mode).to_toolbox()
+
+
+def _split_options(options: dict, config_type):
+    """Keyword options -> a config dataclass; unknown names raise with the valid ones listed."""
+    import dataclasses
+
+    from .errors import OptionError
+
+    names = {f.name for f in dataclasses.fields(config_type)}
+    bad = sorted(set(options) - names)
+    if bad:
+        raise OptionError(f"unknown option(s) {bad}; valid: {sorted(names)}")
+    return config_type(**options)
+
+
+def smooth(Y, x0, S0, segment, map, info, R, V, **options):  # noqa: A002
+    """Batch factor-graph smoother (all frames given all data) -> ``(X, Err, S, Res, Pred, Cost)``
+    like :func:`estimate`; ``S`` is the last frame's full-state covariance, ``Cost`` each frame's
+    share of the whole-trial objective. ``options`` are :class:`~mocap_graph.graph.SmootherConfig`
+    fields (``max_iter``, ``rel_tol``, ``init``, ``robust``, ``verbose`` ...)."""
+    from .graph import SmootherConfig
+    from .graph import smooth as _smooth
+
+    model, Yt, pr = _filter_args(Y, x0, S0, segment, map, R, V)
+    res = _smooth(model, Yt, pr, mode=map.mode, config=_split_options(options, SmootherConfig))
+    return res.estimate.to_toolbox()
+
+
+def estimate_incremental(Y, x0, S0, segment, map, info, R, V, **options):  # noqa: A002
+    """Incremental factor-graph solver -> the *filtered* ``(X, Err, S, Res, Pred, Cost)`` (each
+    frame given the data up to it), like :func:`estimate`. ``options`` are
+    :class:`~mocap_graph.graph.IncrementalConfig` fields (``lag``, ``max_iter`` ...). The Pythonic
+    :func:`mocap_graph.graph.estimate_incremental` also returns the final smoothed result."""
+    from .graph import IncrementalConfig
+    from .graph import estimate_incremental as _inc
+
+    model, Yt, pr = _filter_args(Y, x0, S0, segment, map, R, V)
+    res = _inc(model, Yt, pr, mode=map.mode, config=_split_options(options, IncrementalConfig))
+    return res.filtered.to_toolbox()
+
+
+from .observability import check as check  # noqa: E402  (the original's observability test)

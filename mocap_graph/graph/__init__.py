@@ -8,3 +8,7 @@ from .smoother import SmootherConfig as SmootherConfig
 from .smoother import SmootherResult as SmootherResult
 from .smoother import smooth as smooth
 from .smoother import smooth_trials as smooth_trials
+from .incremental import IncrementalConfig as IncrementalConfig
+from .incremental import IncrementalResult as IncrementalResult
+from .incremental import IncrementalSolver as IncrementalSolver
+from .incremental import estimate_incremental as estimate_incremental

@@ -262,14 +262,24 @@ class GraphProblem:
     # ------------------------------------------------------------------ evaluation
     def evaluate(self, trial: int, Xp: np.ndarray, w: np.ndarray, jacobian: bool = True) -> Linearization:
         """Whitened measurement residuals (and Jacobians) of one trial at (Xp, w)."""
+        return self.evaluate_block(self.Ys[trial], self._whiten[trial], Xp, w, jacobian)
+
+    def whitening(self, Y: np.ndarray):
+        """The measurement whitening of frames ``Y`` (T, nY), for :meth:`evaluate_block`."""
+        return self._measurement_whitening(check_measurements(self.model, Y))
+
+    def evaluate_block(self, Y: np.ndarray, whitening, Xp: np.ndarray, w: np.ndarray,
+                       jacobian: bool = True) -> Linearization:
+        """Whitened residuals e = L_V⁻¹ r (T, nR) (zero on unobserved rows), robust-weighted,
+        and Jacobians ``A = ∂e/∂X`` (T, nR, nPa), ``B = ∂e/∂W`` (T, nR, nWa) of frames ``Y``."""
         m = self.model
         k = kernel_arrays(m)
         X = self.full_states(Xp, w)
-        r, pred, J = _residual_batch(self.Ys[trial], X, k.parent, k.joint, k.axis, k.x_start,
+        r, pred, J = _residual_batch(Y, X, k.parent, k.joint, k.axis, k.x_start,
                                      k.x_end, k.sensor_segments, k.sensor_type, k.y_start,
                                      k.r_start, k.nR, jacobian)
         r0 = np.where(np.isnan(r), 0.0, r)
-        scale, M = self._whiten[trial]
+        scale, M = whitening
         if M is None:
             e = r0 * scale
         else:
