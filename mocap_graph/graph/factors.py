@@ -278,7 +278,10 @@ class GraphProblem:
         r, pred, J = _residual_batch(Y, X, k.parent, k.joint, k.axis, k.x_start,
                                      k.x_end, k.sensor_segments, k.sensor_type, k.y_start,
                                      k.r_start, k.nR, jacobian)
-        r0 = np.where(np.isnan(r), 0.0, r)
+        missing = np.isnan(r)
+        r0 = np.where(missing, 0.0, r)
+        if jacobian and missing.any():
+            J[missing] = 0.0  # a missing quaternion's Jacobian rows are NaN (they use y)
         scale, M = whitening
         if M is None:
             e = r0 * scale

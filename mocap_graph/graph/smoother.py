@@ -49,8 +49,14 @@ class SmootherConfig:
     ``(F_old - F_new) <= rel_tol * max(1, F_new)`` (GTSAM's own optimizers default to 1e-5; on the
     hand recording the iterations past 1e-6 move states by ~0.01 mm, 1% of their standard error); ``max_halvings`` (30) line-search halvings;
     ``init``: ``"filter"`` or ``"x0"``; ``marginals`` (True): compute standard errors;
-    ``robust``: a :class:`RobustLoss` per sensor, or None; ``verbose``: print one line per
-    iteration to stderr; ``callback(IterationRecord)`` called after each iteration.
+    ``robust``: a :class:`RobustLoss` per sensor, or None; ``restart`` (True) and
+    ``divergence_chi2`` (4.0): with the filter initialisation, when the solution fits the data
+    much worse than the noise model predicts (measurement ``χ²`` per observed row above
+    ``divergence_chi2``, i.e. residuals twice the assumed noise), solve again from a filter run
+    backwards in time and keep the lower objective (the paper's filter diverged on 8% of its
+    3-link runs; this is the "restart on divergence" it names as future work);
+    ``verbose``: print one line per iteration to stderr; ``callback(IterationRecord)`` called
+    after each iteration.
     """
 
     max_iter: int = 50
@@ -59,6 +65,8 @@ class SmootherConfig:
     init: str = "filter"
     marginals: bool = True
     robust: RobustLoss | None = None
+    restart: bool = True
+    divergence_chi2: float = 4.0
     verbose: bool = False
     callback: object = None
 
@@ -103,6 +111,7 @@ class SmootherResult:
     converged: bool
     timings: dict[str, float]
     problem: GraphProblem = field(repr=False)
+    info: dict = field(default_factory=dict)
 
     @property
     def estimate(self) -> Estimate:
@@ -133,13 +142,16 @@ class SmootherResult:
         return "\n".join(lines)
 
 
-def _filter_init(problem: GraphProblem) -> tuple[list[np.ndarray], np.ndarray]:
-    """The paper's two passes as a starting point: GN filter for the constants, then the EKF
-    with the constants fixed for each trial's motion."""
+def _filter_init(problem: GraphProblem, reverse: bool = False) -> tuple[list[np.ndarray], np.ndarray]:
+    """The paper's two passes as a starting point: the Gauss-Newton filter on the first trial
+    for the constants (at its last frame, where they have converged), then the EKF with the
+    constants fixed for each trial's motion. ``reverse``: run the first pass backwards in time
+    (a different path through the early, poorly-determined frames)."""
     m, pr = problem.model, problem.priors
     w = pr.x0[problem.w_idx].copy()
     if problem.nWa:
-        first = run_filter(m, problem.Ys[0], pr, mode=problem.mode)
+        Y0 = problem.Ys[0][::-1] if reverse else problem.Ys[0]
+        first = run_filter(m, np.ascontiguousarray(Y0), pr, mode=problem.mode)
         w = first.X[-1, problem.w_idx]
     if problem.nPa == 0:
         return [np.zeros((Y.shape[0], 0)) for Y in problem.Ys], w
@@ -150,25 +162,58 @@ def _filter_init(problem: GraphProblem) -> tuple[list[np.ndarray], np.ndarray]:
     return Xp, w
 
 
+def measurement_chi2(problem: GraphProblem, Xp: list[np.ndarray], w: np.ndarray) -> float:
+    """``Σ ‖e‖² / n_observed`` of the measurement factors: about 1 when the residuals match the
+    noise model ``V``, much larger when the solution is wrong (diverged) or ``V`` too small."""
+    tot, n = 0.0, 0
+    for i, x in enumerate(Xp):
+        lin = problem.evaluate(i, x, w, jacobian=False)
+        tot += float(np.sum(lin.e_meas**2))
+        n += int(np.count_nonzero(~np.isnan(lin.residual)))
+    return tot / max(n, 1)
+
+
 def solve_problem(problem: GraphProblem, config: SmootherConfig | None = None,
                   X_init: list[np.ndarray] | None = None, w_init=None) -> SmootherResult:
     """Gauss-Newton on ``problem`` then marginals; see the module docstring."""
-    with single_threaded_blas():
-        return _solve_problem(problem, config, X_init, w_init)
-
-
-def _solve_problem(problem, config, X_init, w_init) -> SmootherResult:
     cfg = config or SmootherConfig()
-    t0 = time.perf_counter()
-    if X_init is not None:
-        Xp, w = problem.initial_values(X_init, w_init)
-        if w_init is None and problem.nWa:
-            w = np.asarray(X_init[0])[-1, problem.w_idx].copy()
-    elif cfg.init == "filter":
-        Xp, w = _filter_init(problem)
-    else:
-        Xp, w = problem.initial_values()
-    t_init = time.perf_counter() - t0
+    with single_threaded_blas():
+        t0 = time.perf_counter()
+        if X_init is not None:
+            Xp, w = problem.initial_values(X_init, w_init)
+            if w_init is None and problem.nWa:
+                w = np.asarray(X_init[0])[-1, problem.w_idx].copy()
+        elif cfg.init == "filter":
+            Xp, w = _filter_init(problem)
+        else:
+            Xp, w = problem.initial_values()
+        t_init = time.perf_counter() - t0
+        t1 = time.perf_counter()
+        Xp, w, F, history, converged = _gauss_newton(problem, cfg, Xp, w)
+        restarts = []
+        if (X_init is None and cfg.init == "filter" and cfg.restart
+                and measurement_chi2(problem, Xp, w) > cfg.divergence_chi2):
+            chi_first = measurement_chi2(problem, Xp, w)
+            Xr, wr = _filter_init(problem, reverse=True)
+            Xr, wr, Fr, hist_r, conv_r = _gauss_newton(problem, cfg, Xr, wr)
+            restarts.append({"init": "reverse filter", "objective": Fr, "first_objective": F,
+                             "first_chi2": chi_first})
+            if cfg.verbose:
+                print(f"  smoother: chi2 per row {chi_first:.3g} > {cfg.divergence_chi2:g}: restarted from a "
+                      f"reverse-time filter, objective {F:.6g} -> {Fr:.6g}", file=sys.stderr)
+            if Fr < F:
+                Xp, w, F, history, converged = Xr, wr, Fr, history + hist_r, conv_r
+        t_solve = time.perf_counter() - t1
+        t2 = time.perf_counter()
+        result = _finish(problem, Xp, w, F, cfg, history, converged)
+        result.timings.update({"init": t_init, "solve": t_solve, "marginals": time.perf_counter() - t2})
+        result.info["restarts"] = restarts
+        result.info["measurement_chi2"] = measurement_chi2(problem, Xp, w)
+        return result
+
+
+def _gauss_newton(problem: GraphProblem, cfg: SmootherConfig, Xp, w):
+    """Gauss-Newton with backtracking on ``F``; returns (Xp, w, F, history, converged)."""
     t1 = time.perf_counter()
     ordering = problem.ordering()
     F = problem.objective(Xp, w)
@@ -206,12 +251,7 @@ def _solve_problem(problem, config, X_init, w_init) -> SmootherResult:
         if dec <= cfg.rel_tol * max(1.0, abs(F)):
             converged = True
             break
-    t_solve = time.perf_counter() - t1
-    t2 = time.perf_counter()
-    result = _finish(problem, Xp, w, F, cfg, history, converged)
-    t_marg = time.perf_counter() - t2
-    result.timings.update({"init": t_init, "solve": t_solve, "marginals": t_marg})
-    return result
+    return Xp, w, F, history, converged
 
 
 def marginal_blocks(problem: GraphProblem, Xp: list[np.ndarray], w: np.ndarray):
