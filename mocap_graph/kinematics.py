@@ -38,7 +38,7 @@ from numba import njit
 from .errors import DataShapeError
 from .model import KinematicModel
 
-__all__ = ["Pose", "forward_kinematics", "quat_multiply", "quat_conjugate",
+__all__ = ["Pose", "forward_kinematics", "column_map", "quat_multiply", "quat_conjugate",
            "rotvec_to_quat", "quat_to_rotmat"]
 
 
@@ -112,12 +112,20 @@ def _left_jacobian(v0, v1, v2, Jl):
 
 # --------------------------------------------------------------------------- the tree recursion
 @njit(cache=True)
-def _forward(x, parent, joint, axis, x_start, x_end, with_jac, p, q, R, Jp, Jw):
-    """Fill p (N,3), q (N,4), R (N,3,3) and, if with_jac, Jp, Jw (N,3,nX) for one state x.
+def _forward(x, parent, joint, axis, x_start, x_end, col_of, col_end, with_jac, p, q, R, Jp, Jw):
+    """Fill p (N,3), q (N,4), R (N,3,3) and, if with_jac, Jp, Jw (N,3,nC) for one state x.
 
-    Only columns < x_end[k] of segment k are written (the others are zero by construction: a
-    segment depends only on its ancestors' entries), so buffers can be reused between calls
-    provided they were zero once.
+    Jacobian columns are those of :func:`column_map`: state entry i goes to column
+    ``col_of[i]`` (skipped when -1), and segment k's columns are ``0 .. col_end[k] - 1``
+    (identity map: ``col_of = arange(nX)``, ``col_end = x_end``, all nX columns). Only columns
+    < col_end[k] of segment k are written (the others are zero by construction: a segment
+    depends only on its ancestors' entries), so buffers can be reused between calls provided
+    they were zero once.
+
+    Performance: an estimator that needs derivatives with respect to a few entries only (a
+    filter in mode 1 on the whole-body model: 23 of 209) asks for those columns, and the
+    column loops below shrink accordingly (the Jacobian of the whole-body model: 9x fewer
+    columns to propagate).
     """
     n = parent.size
     p[0, :] = 0.0
@@ -131,7 +139,7 @@ def _forward(x, parent, joint, axis, x_start, x_end, with_jac, p, q, R, Jp, Jw):
         a = parent[k]
         jt = joint[k]
         i0 = x_start[k]
-        ncol = x_end[k]
+        ncol = col_end[k]
         if jt == 1 or jt == 2:
             # translational joint: u = R_a t
             u0 = 0.0
@@ -155,7 +163,7 @@ def _forward(x, parent, joint, axis, x_start, x_end, with_jac, p, q, R, Jp, Jw):
             q[k, :] = q[a, :]
             R[k, :, :] = R[a, :, :]
             if with_jac:
-                for c in range(x_end[a]):
+                for c in range(col_end[a]):
                     w0 = Jw[a, 0, c]
                     w1 = Jw[a, 1, c]
                     w2 = Jw[a, 2, c]
@@ -166,17 +174,21 @@ def _forward(x, parent, joint, axis, x_start, x_end, with_jac, p, q, R, Jp, Jw):
                     Jp[k, 0, c] = Jp[a, 0, c] + w1 * u2 - w2 * u1
                     Jp[k, 1, c] = Jp[a, 1, c] + w2 * u0 - w0 * u2
                     Jp[k, 2, c] = Jp[a, 2, c] + w0 * u1 - w1 * u0
-                for c in range(x_end[a], ncol):
+                for c in range(col_end[a], ncol):
                     for r_ in range(3):
                         Jp[k, r_, c] = 0.0
                         Jw[k, r_, c] = 0.0
                 if jt == 1:
-                    for r_ in range(3):
-                        Jp[k, r_, i0] += R[a, r_, axis[k]]
+                    c = col_of[i0]
+                    if c >= 0:
+                        for r_ in range(3):
+                            Jp[k, r_, c] += R[a, r_, axis[k]]
                 else:
-                    for r_ in range(3):
-                        for j in range(3):
-                            Jp[k, r_, i0 + j] += R[a, r_, j]
+                    for j in range(3):
+                        c = col_of[i0 + j]
+                        if c >= 0:
+                            for r_ in range(3):
+                                Jp[k, r_, c] += R[a, r_, j]
         else:
             # rotational joint
             if jt == 3:
@@ -190,25 +202,30 @@ def _forward(x, parent, joint, axis, x_start, x_end, with_jac, p, q, R, Jp, Jw):
             _qrot(q[k], R[k])
             p[k, :] = p[a, :]
             if with_jac:
-                for c in range(x_end[a]):
+                for c in range(col_end[a]):
                     for r_ in range(3):
                         Jp[k, r_, c] = Jp[a, r_, c]
                         Jw[k, r_, c] = Jw[a, r_, c]
-                for c in range(x_end[a], ncol):
+                for c in range(col_end[a], ncol):
                     for r_ in range(3):
                         Jp[k, r_, c] = 0.0
                         Jw[k, r_, c] = 0.0
                 if jt == 3:
-                    for r_ in range(3):
-                        Jw[k, r_, i0] += R[a, r_, axis[k]]
+                    c = col_of[i0]
+                    if c >= 0:
+                        for r_ in range(3):
+                            Jw[k, r_, c] += R[a, r_, axis[k]]
                 else:
                     _left_jacobian(x[i0], x[i0 + 1], x[i0 + 2], Jl)
-                    for r_ in range(3):
-                        for j in range(3):
+                    for j in range(3):
+                        c = col_of[i0 + j]
+                        if c < 0:
+                            continue
+                        for r_ in range(3):
                             s = 0.0
                             for m in range(3):
                                 s += R[a, r_, m] * Jl[m, j]
-                            Jw[k, r_, i0 + j] += s
+                            Jw[k, r_, c] += s
     return ncol
 
 
@@ -221,8 +238,10 @@ def _forward_batch(X, parent, joint, axis, x_start, x_end):
     Q = np.empty((T, n, 4))
     R = np.empty((n, 3, 3))
     dummy = np.zeros((n, 3, 0))
+    col_of = np.arange(X.shape[1])
     for t in range(T):
-        _forward(X[t], parent, joint, axis, x_start, x_end, False, P[t], Q[t], R, dummy, dummy)
+        _forward(X[t], parent, joint, axis, x_start, x_end, col_of, x_end, False, P[t], Q[t], R,
+                 dummy, dummy)
     return P, Q
 
 
@@ -292,6 +311,18 @@ def kernel_arrays(model: KinematicModel) -> KernelArrays:
         _KERNEL_CACHE.clear()
     _KERNEL_CACHE[id(model)] = (model, ka)
     return ka
+
+
+def column_map(model: KinematicModel, columns) -> tuple[np.ndarray, np.ndarray]:
+    """Jacobian column map of the kernels for the state entries ``columns`` (sorted, 0-based):
+    ``col_of`` (nX,) the column of each entry (-1: not computed) and ``col_end`` (N,) the number
+    of columns segment k depends on (those of entries < ``x_end[k]``)."""
+    columns = np.asarray(columns, dtype=np.int64)
+    assert np.all(np.diff(columns) > 0), "columns must be sorted and unique"
+    col_of = np.full(model.nX, -1, dtype=np.int64)
+    col_of[columns] = np.arange(columns.size)
+    col_end = np.searchsorted(columns, kernel_arrays(model).x_end).astype(np.int64)
+    return col_of, np.ascontiguousarray(col_end)
 
 
 # --------------------------------------------------------------------------- plain-numpy helpers

@@ -37,14 +37,15 @@ __all__ = ["ResidualEvaluation", "evaluate_residuals", "check_measurements"]
 
 
 @njit(cache=True)
-def _residual_into(y, x, parent, joint, axis, x_start, x_end, sens_seg, sens_type, y_start,
-                   r_start, with_jac, r, pred, J, p, q, R, Jp, Jw):
-    """Residual r (nR), prediction pred (nY) and, if with_jac, J (nR, nX) for one frame.
+def _residual_into(y, x, parent, joint, axis, x_start, x_end, col_of, col_end, sens_seg,
+                   sens_type, y_start, r_start, with_jac, r, pred, J, p, q, R, Jp, Jw):
+    """Residual r (nR), prediction pred (nY) and, if with_jac, J (nR, nC) for one frame.
 
-    p, q, R, Jp, Jw are workspaces (N,3), (N,4), (N,3,3), (N,3,nX), (N,3,nX); Jp/Jw zero once.
-    J is fully overwritten.
+    Jacobian columns as in :func:`.kinematics._forward` (``col_of``, ``col_end``; identity map
+    for all nX columns). p, q, R, Jp, Jw are workspaces (N,3), (N,4), (N,3,3), (N,3,nC),
+    (N,3,nC); Jp/Jw zero once. J is fully overwritten.
     """
-    _forward(x, parent, joint, axis, x_start, x_end, with_jac, p, q, R, Jp, Jw)
+    _forward(x, parent, joint, axis, x_start, x_end, col_of, col_end, with_jac, p, q, R, Jp, Jw)
     nX = x.size
     if with_jac:
         J[:, :] = 0.0
@@ -54,7 +55,7 @@ def _residual_into(y, x, parent, joint, axis, x_start, x_end, sens_seg, sens_typ
         st = sens_type[i]
         y0 = y_start[i]
         r0 = r_start[i]
-        ncol = x_end[s]
+        ncol = col_end[s]
         if st == 2:
             for j in range(3):
                 pred[y0 + j] = p[s, j]
@@ -104,8 +105,8 @@ def _residual_into(y, x, parent, joint, axis, x_start, x_end, sens_seg, sens_typ
             th = x[x_start[s]]
             pred[y0] = th
             r[r0] = y[y0] - th
-            if with_jac:
-                J[r0, x_start[s]] = -1.0
+            if with_jac and col_of[x_start[s]] >= 0:
+                J[r0, col_of[x_start[s]]] = -1.0
             nr = 1
         if np.isnan(y[y0]):
             for j in range(nr):
@@ -129,13 +130,16 @@ def _residual_batch(Y, X, parent, joint, axis, x_start, x_end, sens_seg, sens_ty
     Jp = np.zeros((n, 3, nX if with_jac else 0))
     Jw = np.zeros((n, 3, nX if with_jac else 0))
     Jdummy = np.zeros((nR, 0))
+    col_of = np.arange(nX)  # all columns
     for t in range(T):
         if with_jac:
-            _residual_into(Y[t], X[t], parent, joint, axis, x_start, x_end, sens_seg, sens_type,
-                           y_start, r_start, True, rr[t], pp[t], JJ[t], p, q, R, Jp, Jw)
+            _residual_into(Y[t], X[t], parent, joint, axis, x_start, x_end, col_of, x_end,
+                           sens_seg, sens_type, y_start, r_start, True, rr[t], pp[t], JJ[t], p, q,
+                           R, Jp, Jw)
         else:
-            _residual_into(Y[t], X[t], parent, joint, axis, x_start, x_end, sens_seg, sens_type,
-                           y_start, r_start, False, rr[t], pp[t], Jdummy, p, q, R, Jp, Jw)
+            _residual_into(Y[t], X[t], parent, joint, axis, x_start, x_end, col_of, x_end,
+                           sens_seg, sens_type, y_start, r_start, False, rr[t], pp[t], Jdummy, p,
+                           q, R, Jp, Jw)
     return rr, pp, JJ
 
 
