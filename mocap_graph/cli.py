@@ -110,7 +110,8 @@ def _calibration_table(smoothed, truth: np.ndarray | None) -> str:
             tv = float(truth[ci[k]])
             row += f" {tv:>10.4f} {(v - tv) / s if s > 0 else float('nan'):>9.2f}"
         lines.append(row)
-    lines.append("(lengths in the model's unit, rotation-vector components in rad)")
+    if np.any(m.state_spatial[ci] == 2):
+        lines.append("(lengths in the model's unit, angles and rotation-vector components in rad)")
     return "\n".join(lines)
 
 
@@ -252,14 +253,19 @@ def cmd_hand(args: argparse.Namespace) -> int:
     print(f"hand (Todorov 2007 toolbox example 3): {Y.shape[0]} frames at 66 Hz, "
           f"{model.n_sensors} position markers, {model.nP} time-varying entries, {model.nW} constants")
     print()
-    print(f"{'estimator':<22} {'marker RMS res.':>15} {'mean SE angles':>14} {'time':>7}")
-    print(f"{'':<22} {'(length)':>15} {'(deg)':>14} {'s':>7}")
-    rot = (model.state_type == 1) & (model.state_spatial == 2)
+    print(f"{'estimator':<22} {'marker RMS res.':>15} {'median SE hinges':>16} {'time':>7}")
+    print(f"{'':<22} {'(length)':>15} {'(deg)':>16} {'s':>7}")
+    hinge = np.array([model.x_start[k] for k in range(model.n_segments)
+                      if model.joint[k] == 3 and model.category[k] == 1], dtype=int)
     for r in runs:
         e = r.estimate
         res = float(np.sqrt(np.nanmean(e.residual ** 2)))
-        se = float(np.mean(e.Err[:, rot])) * 180 / np.pi
-        print(f"{r.label:<22} {res:>15.3f} {se:>14.2f} {r.seconds:>7.2f}")
+        se = float(np.median(e.Err[:, hinge])) * 180 / np.pi if hinge.size else float("nan")
+        print(f"{r.label:<22} {res:>15.3f} {se:>16.2f} {r.seconds:>7.2f}")
+    se_sm = np.median(sm.estimate.Err[:, hinge], axis=0) * 180 / np.pi
+    vague = [model.state_names[i] for i, s in zip(hinge, se_sm) if s > 90]
+    if vague:
+        print(f"hinge angles these data do not determine (smoother SE > 90 deg): {', '.join(vague)}")
     print()
     print("calibration from the batch smoother:")
     print(_calibration_table(sm, None))
@@ -273,7 +279,9 @@ def cmd_hand(args: argparse.Namespace) -> int:
     from .plotting import plot_filter_vs_smoother
 
     _plot(args.out, lambda: plot_filter_vs_smoother(
-        gn, sm.estimate, None, dt=1 / 66, labels=("Gauss-Newton filter", "batch smoother"),
+        gn, sm.estimate, None, dt=1 / 66,
+        names=[n for n in ("seg3.rotvec.x", "seg5.angle") if n in model.state_names] + vague[:1],
+        labels=("Gauss-Newton filter", "batch smoother"),
         title=f"hand recording, {Y.shape[0]} frames: filter vs smoother (bands: ±1.96 SE)",
         path=args.out))
     return EXIT_OK

@@ -96,6 +96,22 @@ def _band(ax, t, x, se, color, label, scale, *, lw=1.2, alpha=0.22):
     ax.plot(t, x, color=color, lw=lw, label=label)
 
 
+def _clip_bands(ax, values: np.ndarray, lows: list[np.ndarray], highs: list[np.ndarray]) -> None:
+    """Keep the trajectories readable when a band is huge (an entry the data do not determine,
+    e.g. a hinge angle traded off against a marker offset): limit the y axis to the lines' range
+    plus that range again either side, and say so in the title."""
+    v = values[np.isfinite(values)]
+    if v.size == 0:
+        return
+    lo_l, hi_l = float(v.min()), float(v.max())
+    span = max(hi_l - lo_l, 1e-12)
+    lo_b = float(np.nanmin(np.concatenate(lows)))
+    hi_b = float(np.nanmax(np.concatenate(highs)))
+    if lo_b < lo_l - span or hi_b > hi_l + span:
+        ax.set_ylim(max(lo_b, lo_l - span), min(hi_b, hi_l + span))
+        ax.set_title(ax.get_title() + " (bands clipped)", fontsize=10)
+
+
 def _finish(fig, path) -> Any:
     if path is not None:
         fig.savefig(os.fspath(path), dpi=110)
@@ -208,10 +224,15 @@ def plot_filter_vs_smoother(filtered: Estimate, smoothed: Estimate, truth=None, 
         scale, unit = _unit(model, i)
         _band(a, t, filtered.X[:, i], filtered.Err[:, i], cf, labels[0], scale)
         _band(a, t, smoothed.X[:, i], smoothed.Err[:, i], cs_, labels[1], scale)
+        lines = [filtered.X[:, i], smoothed.X[:, i]]
         if X_true is not None:
             a.plot(t, X_true[:, i] * scale, "k--", lw=1.0, label="truth")
+            lines.append(X_true[:, i])
         a.set_title(model.state_names[i], fontsize=10)
         a.set_ylabel(unit)
+        _clip_bands(a, np.concatenate(lines) * scale,
+                    [(e.X[:, i] - Z95 * e.Err[:, i]) * scale for e in (filtered, smoothed)],
+                    [(e.X[:, i] + Z95 * e.Err[:, i]) * scale for e in (filtered, smoothed)])
     grid[r][0].legend(fontsize=8, loc="best")
     if X_true is not None:
         r += 1
