@@ -334,7 +334,8 @@ def cmd_check(args: argparse.Namespace) -> int:
         print()
         print("unobservable directions, named:")
         for t in failed:
-            print(t)
+            print(f"{t.verdict}:")
+            print("\n".join(str(t).splitlines()[1:]))
     return EXIT_OK
 
 

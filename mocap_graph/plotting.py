@@ -302,8 +302,7 @@ def plot_residuals(estimate: Estimate, *, dt: float | None = None, path=None):
                                  height_ratios=[max(1.0, 0.28 * m.n_sensors), 2.8],
                                  layout="constrained")
     t, tlabel = _time(T, dt)
-    cmap = plt.get_cmap("viridis").copy()
-    cmap.set_bad("0.8")
+    cmap = plt.get_cmap("viridis").with_extremes(bad="0.8")
     finite = norms[np.isfinite(norms)]
     vmax = float(np.percentile(finite, 99)) if finite.size else 1.0
     im = a1.imshow(np.ma.masked_invalid(norms), aspect="auto", interpolation="nearest", cmap=cmap,
