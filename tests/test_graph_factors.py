@@ -12,7 +12,7 @@ from helpers import random_segment_matrix
 from mocap_graph.errors import OptionError
 from mocap_graph.graph import SmootherConfig, smooth, smooth_trials
 from mocap_graph.graph.factors import W_KEY, GraphProblem, RobustLoss, build_nonlinear_graph
-from mocap_graph.graph.smoother import marginal_blocks
+from mocap_graph.graph.smoother import marginals, solve_linear
 from mocap_graph.model import KinematicModel
 from mocap_graph.priors import Priors, compressed_priors
 from mocap_graph.simulate import simulate
@@ -77,10 +77,29 @@ def test_gtsam_optimizer_on_custom_graph_reaches_our_map_and_marginals():
             np.testing.assert_allclose(sol.atVector(int(k)), e.X[t, prob.p_idx], atol=1e-6)
     np.testing.assert_allclose(sol.atVector(W_KEY), w, atol=1e-6)
     marg = gtsam.Marginals(graph, sol)
-    cov, cov_w, SW = marginal_blocks(prob, Xp, w)
+    covs, cross, SW = marginals(prob, Xp, w)
     np.testing.assert_allclose(marg.marginalCovariance(W_KEY), SW, rtol=1e-5, atol=1e-9)
-    for k in (0, 7, 19, 20, 34):
-        np.testing.assert_allclose(marg.marginalCovariance(k), cov[k], rtol=1e-5, atol=1e-9)
+    for trial, t in ((0, 0), (0, 7), (0, 19), (1, 0), (1, 14)):
+        k = int(prob.frame_keys(trial)[t])
+        np.testing.assert_allclose(marg.marginalCovariance(k), covs[trial][t], rtol=1e-5, atol=1e-9)
+        joint = marg.jointMarginalCovariance(gtsam.KeyVector([k, W_KEY])).fullMatrix()
+        np.testing.assert_allclose(joint[:prob.nPa, prob.nPa:], cross[trial][t], rtol=1e-5, atol=1e-9)
+
+
+@pytest.mark.parametrize("chunk", [1, 3, 7, 1000])
+def test_chunked_elimination_equals_one_graph(chunk):
+    """Eliminating chunk by chunk gives the same step as one GTSAM solve of the whole graph."""
+    m, sim, pr = small_problem(5, T=20)
+    _, sim2, _ = small_problem(6, T=9)
+    prob = GraphProblem.create(m, [sim.Y, sim2.Y], pr, mode=3)
+    Xp, w = prob.initial_values([sim.X_true, sim2.X_true])
+    w = w + 0.1
+    delta = prob.linearize(Xp, w).optimize(prob.ordering())
+    dX, dw, _, _ = solve_linear(prob, Xp, w, chunk=chunk)
+    np.testing.assert_allclose(dw, delta.at(W_KEY), rtol=1e-9, atol=1e-10)
+    for i in range(2):
+        ref = np.array([delta.at(int(k)) for k in prob.frame_keys(i)])
+        np.testing.assert_allclose(dX[i], ref, rtol=1e-9, atol=1e-10)
 
 
 def test_shared_constants_are_better_determined_by_two_trials():

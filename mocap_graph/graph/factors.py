@@ -355,56 +355,66 @@ class GraphProblem:
         return c
 
     # ------------------------------------------------------------------ bulk linearisation
-    def linearize(self, Xp_list: list[np.ndarray], w: np.ndarray) -> gtsam.GaussianFactorGraph:
-        """The Gauss-Newton linear system at (Xp, w) as a ``GaussianFactorGraph`` in the deltas.
+    def prior_factor_w(self, w: np.ndarray) -> gtsam.JacobianFactor | None:
+        """The constants' prior ``‖L_w⁻¹ δW - b‖²`` linearised at ``w`` (None without constants)."""
+        if not self.nWa:
+            return None
+        e_w, _ = self.prior_terms(np.zeros(self.nPa), w)
+        return gtsam.JacobianFactor(W_KEY, self.Lw_inv, -e_w, gtsam.noiseModel.Unit.Create(self.nWa))
 
-        Per frame one ``JacobianFactor`` ``‖A δ - b‖²`` with ``b = -e``: on (X_{k-1}, X_k, W)
-        stacking the Brownian rows ``[-L_Q⁻¹, L_Q⁻¹, 0]`` and the measurement rows
-        ``[0, L_V⁻¹ J_p, L_V⁻¹ J_w]``; the first frame carries the prior on X_1 given W instead of
-        the Brownian rows. One more factor holds the constants' prior.
+    def frame_factors(self, trial: int, Xp: np.ndarray, w: np.ndarray, start: int, stop: int) -> list:
+        """``JacobianFactor`` s of frames ``start .. stop-1`` of a trial, linearised at (Xp, w).
+
+        Frame ``t``'s factor stacks on (X_{t-1}, X_t, W) the Brownian rows
+        ``[-L_Q⁻¹, L_Q⁻¹, 0]`` and the measurement rows ``[0, L_V⁻¹ J_p, L_V⁻¹ J_w]``; frame 0 carries
+        the prior on X_1 given W instead of the Brownian rows. Only frames ``start-1 .. stop-1``
+        are evaluated, so a trial can be linearised chunk by chunk in bounded memory.
         """
-        g = gtsam.GaussianFactorGraph()
-        npa, nwa = self.nPa, self.nWa
-        if nwa:
-            e_w, _ = self.prior_terms(np.zeros(npa), w)
-            g.add(gtsam.JacobianFactor(W_KEY, self.Lw_inv, -e_w, gtsam.noiseModel.Unit.Create(nwa)))
-        nR = self.model.nR
-        Zr = np.zeros((nR, npa))
+        npa, nwa, nR = self.nPa, self.nWa, self.model.nR
+        keys = self.frame_keys(trial)
+        sc, M = self._whiten[trial]
+        wh = (None if sc is None else sc[start:stop], None if M is None else M[start:stop])
+        lin = self.evaluate_block(self.Ys[trial][start:stop], wh, Xp[start:stop], w)
+        out = []
+        if npa == 0:
+            unit = gtsam.noiseModel.Unit.Create(nR)
+            return [gtsam.JacobianFactor(W_KEY, lin.B_meas[i], -lin.e_meas[i], unit) for i in range(stop - start)]
+        unit = gtsam.noiseModel.Unit.Create(npa + nR)
+        Aprev = np.vstack([-self.LQ_inv, np.zeros((nR, npa))])
         Zq = np.zeros((npa, nwa))
-        for i, Xp in enumerate(Xp_list):
-            lin = self.evaluate(i, Xp, w)
-            keys = self.frame_keys(i)
-            T = Xp.shape[0]
-            if npa == 0:
-                unit = gtsam.noiseModel.Unit.Create(nR)
-                for t in range(T):
-                    g.add(gtsam.JacobianFactor(W_KEY, lin.B_meas[t], -lin.e_meas[t], unit))
-                continue
-            # first frame: prior on X_1 given W, then its measurement rows
-            _, e_c = self.prior_terms(Xp[0], w)
-            unit0 = gtsam.noiseModel.Unit.Create(npa + nR)
-            A0 = np.vstack([self.Lc_inv, lin.A_meas[0]])
-            b0 = -np.concatenate([e_c, lin.e_meas[0]])
-            if nwa:
-                B0 = np.vstack([-self.Lc_inv @ self.K, lin.B_meas[0]])
-                g.add(gtsam.JacobianFactor(int(keys[0]), A0, W_KEY, B0, b0, unit0))
-            else:
-                g.add(gtsam.JacobianFactor(int(keys[0]), A0, b0, unit0))
-            if T == 1:
-                continue
-            # frames 2..T: Brownian rows on (X_{k-1}, X_k) stacked on measurement rows
-            e_b = np.diff(Xp, axis=0) @ self.LQ_inv.T  # (T-1, npa)
-            Aprev = np.vstack([-self.LQ_inv, Zr])
-            unit = gtsam.noiseModel.Unit.Create(npa + nR)
-            top_cur = self.LQ_inv
-            for t in range(1, T):
-                Acur = np.vstack([top_cur, lin.A_meas[t]])
-                b = -np.concatenate([e_b[t - 1], lin.e_meas[t]])
+        for t in range(start, stop):
+            i = t - start
+            if t == 0:
+                _, e_c = self.prior_terms(Xp[0], w)
+                A0 = np.vstack([self.Lc_inv, lin.A_meas[i]])
+                b0 = -np.concatenate([e_c, lin.e_meas[i]])
                 if nwa:
-                    Bt = np.vstack([Zq, lin.B_meas[t]])
-                    g.add(gtsam.JacobianFactor(int(keys[t - 1]), Aprev, int(keys[t]), Acur, W_KEY, Bt, b, unit))
+                    B0 = np.vstack([-self.Lc_inv @ self.K, lin.B_meas[i]])
+                    out.append(gtsam.JacobianFactor(int(keys[0]), A0, W_KEY, B0, b0, unit))
                 else:
-                    g.add(gtsam.JacobianFactor(int(keys[t - 1]), Aprev, int(keys[t]), Acur, b, unit))
+                    out.append(gtsam.JacobianFactor(int(keys[0]), A0, b0, unit))
+                continue
+            e_b = self.LQ_inv @ (Xp[t] - Xp[t - 1])
+            Acur = np.vstack([self.LQ_inv, lin.A_meas[i]])
+            b = -np.concatenate([e_b, lin.e_meas[i]])
+            if nwa:
+                Bt = np.vstack([Zq, lin.B_meas[i]])
+                out.append(gtsam.JacobianFactor(int(keys[t - 1]), Aprev, int(keys[t]), Acur, W_KEY, Bt, b, unit))
+            else:
+                out.append(gtsam.JacobianFactor(int(keys[t - 1]), Aprev, int(keys[t]), Acur, b, unit))
+        return out
+
+    def linearize(self, Xp_list: list[np.ndarray], w: np.ndarray) -> gtsam.GaussianFactorGraph:
+        """The whole Gauss-Newton linear system at (Xp, w) as one ``GaussianFactorGraph`` in the
+        deltas: every frame's factor (:meth:`frame_factors`) and the constants' prior. The
+        smoother eliminates it chunk by chunk instead (:func:`.smoother.solve_linear`)."""
+        g = gtsam.GaussianFactorGraph()
+        pw = self.prior_factor_w(w)
+        if pw is not None:
+            g.add(pw)
+        for i, Xp in enumerate(Xp_list):
+            for f in self.frame_factors(i, Xp, w, 0, Xp.shape[0]):
+                g.add(f)
         return g
 
 

@@ -16,7 +16,7 @@ fixed-lag form that keeps ``W``:
   factor on ``(X_{j+1}, W)`` (square-root information form). The conditional is kept.
 - :meth:`IncrementalSolver.finish` walks the kept conditionals backwards from the last window
   (Rauch-Tung-Striebel in square-root form): means by back-substitution, covariances with
-  :func:`.marginals.backward_covariances`. In the linear-Gaussian case the filtered means and
+  :func:`.marginals.chain_covariances`. In the linear-Gaussian case the filtered means and
   covariances equal the Kalman filter's and the final result equals the batch smoother's
   (``tests/test_graph_linear.py``). In the nonlinear case frames older than the lag keep the
   linearisation they had when they left the window; ``polish_iterations`` runs batch
@@ -44,7 +44,7 @@ from ..priors import Priors
 from ..residuals import check_measurements
 from ..results import Estimate
 from .factors import W_KEY, GraphProblem
-from .marginals import ConditionalBlock, backward_covariances, conditionals_from_bayes_net
+from .marginals import ConditionalBlock, chain_covariances, chain_from_blocks, conditionals_of, upper_covariance
 
 __all__ = ["IncrementalConfig", "IncrementalSolver", "IncrementalResult", "estimate_incremental"]
 
@@ -212,6 +212,17 @@ class IncrementalSolver:
         d[W_KEY] = self.nwa
         return d
 
+    def _covariances(self, blocks: list[ConditionalBlock], frame_keys):
+        """Marginals from conditionals of frames ``frame_keys`` (time order) and the constants."""
+        wb = [c for c in blocks if c.key == W_KEY]
+        Sig_W = upper_covariance(wb[0].R) if wb else np.zeros((0, 0))
+        if not self.npa:
+            return [], [], Sig_W
+        chain = chain_from_blocks([c for c in blocks if c.key != W_KEY], frame_keys, self.npa,
+                                  W_KEY if self.nwa else None, self.nwa)
+        covs, cross = chain_covariances(chain, Sig_W)
+        return covs, cross, Sig_W
+
     # ------------------------------------------------------------------ one frame
     def add_frame(self, y) -> tuple[np.ndarray, np.ndarray]:
         """Add frame ``y`` (nY,) (NaN where missing); returns its filtered state (nX,) and
@@ -273,8 +284,9 @@ class IncrementalSolver:
         # filtered marginals of the newest frame and the constants
         lin, _ = self._window_terms(Xw, w, True)
         bn = self._linear_graph(Xw, w, lin).eliminateSequential(ordering)
-        conds = conditionals_from_bayes_net(bn, self._dims())
-        cov, cov_w, Sig_W, _ = backward_covariances(conds, W_KEY if self.nwa else None, self._dims())
+        covs, cross, Sig_W = self._covariances(conditionals_of(bn, self._dims()), self._keys)
+        cov = {key: covs[-1]} if self.npa else {}
+        cov_w = {key: cross[-1]} if self.npa else {}
         x_full = p.full_states(Xw[-1][None, :], w)[0]
         T_now = self._n
         var = np.diag(p.priors.S0) + T_now * np.diag(p.priors.R)
@@ -407,10 +419,10 @@ class IncrementalSolver:
         conds = list(self._kept)
         if window_keys:
             bn = self._linear_graph(self._Xw, self._w, lin).eliminateSequential(self._ordering())
-            conds += conditionals_from_bayes_net(bn, self._dims())
-        dims = {c.key: self.npa for c in self._kept}
-        dims.update(self._dims())
-        cov, cov_w, Sig_W, _ = backward_covariances(conds, W_KEY if self.nwa else None, dims)
+            conds += conditionals_of(bn, self._dims())
+        covs, cross, Sig_W = self._covariances(conds, list(range(T)))
+        cov = dict(enumerate(covs)) if self.npa else {}
+        cov_w = dict(enumerate(cross)) if self.npa else {}
         # means: window frames as solved; older frames by back-substitution, newest first
         Xp = np.zeros((T, self.npa))
         for k, x in zip(window_keys, self._Xw):

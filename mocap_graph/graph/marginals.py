@@ -1,21 +1,23 @@
-"""Marginal covariances of every frame and of the constants from an eliminated Bayes net.
+"""Back-substitution and marginal covariances from the conditionals of an eliminated chain.
 
-Eliminating frames in time order and the constants last (the solvers' ordering) leaves, for each
-frame, a Gaussian conditional on its separator ``s_k ⊆ {X_{k+1}, W}``
+Eliminating a trial's frames in time order (the constants ``W`` last) leaves, per frame, a
+Gaussian conditional on at most the next frame and the constants:
 
-    R_k δX_k + S_k δs_k = d_k,         so   δX_k = R_k⁻¹ d_k + G_k δs_k + R_k⁻¹ ν,  G_k = -R_k⁻¹ S_k,
+    R_k δX_k + S_k δX_{k+1} + U_k δW = d_k                               (R_k upper triangular)
 
-and for the constants ``R_w δW = d_w``. Walking the net backwards,
+stored as arrays of a :class:`ConditionalChain`, and for the constants ``R_w δW = d_w``.
 
-    Σ_W   = R_w⁻¹ R_w⁻ᵀ,
-    Σ_k   = R_k⁻¹ R_k⁻ᵀ + G_k Σ_{s_k} G_kᵀ,
-    Σ_kW  = G_k Σ_{s_k, W},
-    Σ_k,k+1 = G_k Σ_{s_k, X_{k+1}},
+Back-substitution (newest frame first): ``δX_k = R_k⁻¹ (d_k - S_k δX_{k+1} - U_k δW)``.
 
-where ``Σ_{s_k}`` is assembled from the already computed ``Σ_{k+1}``, ``Σ_{k+1,W}`` and ``Σ_W``.
-This is what a Bayes tree's marginals do for this chain-plus-hub structure, in O(T) with a few
-small dense products per frame (GTSAM's generic ``Marginals`` grows faster than linearly here:
-see README, "Performance"). ``tests/test_graph_smoother.py`` checks it against ``gtsam.Marginals``.
+Marginal covariances, with ``G_k = -R_k⁻¹ [S_k  U_k]`` and ``Σ_W = R_w⁻¹ R_w⁻ᵀ``:
+
+    Σ_k   = R_k⁻¹ R_k⁻ᵀ + G_k Σ_{k+1,W} G_kᵀ,      Σ_{k+1,W} = [[Σ_{k+1}, C_{k+1}], [C_{k+1}ᵀ, Σ_W]]
+    C_k   = Cov(X_k, W) = -R_k⁻¹ (S_k C_{k+1} + U_k Σ_W).
+
+This is what a Bayes tree's marginals compute for this chain-plus-hub structure, in O(T) small
+dense products (``gtsam.Marginals`` grows faster than linearly here; README "Performance").
+Both kernels are compiled with numba. ``tests/test_graph_factors.py`` checks them against
+``gtsam.Marginals``; the linear-Gaussian tests against a Kalman filter + RTS smoother.
 """
 
 from __future__ import annotations
@@ -23,9 +25,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg
+from numba import njit
 
-__all__ = ["ConditionalBlock", "conditionals_from_bayes_net", "backward_covariances"]
+__all__ = ["ConditionalBlock", "ConditionalChain", "chain_from_blocks", "back_substitute",
+           "chain_covariances"]
 
 
 @dataclass(frozen=True)
@@ -39,73 +42,135 @@ class ConditionalBlock:
     d: np.ndarray
 
 
-def conditionals_from_bayes_net(bn, dims: dict[int, int]) -> list[ConditionalBlock]:
-    """The conditionals of a ``gtsam.GaussianBayesNet`` (one frontal variable each), in
-    elimination order. ``dims`` maps keys to dimensions (the wrapper does not expose them)."""
+@dataclass(frozen=True)
+class ConditionalChain:
+    """One trial's conditionals, frames in time order: ``R`` (T, n, n), ``S`` (T, n, n) on the
+    next frame (zero for the last), ``U`` (T, n, nW) on the constants, ``d`` (T, n)."""
+
+    R: np.ndarray
+    S: np.ndarray
+    U: np.ndarray
+    d: np.ndarray
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.R.shape[0])
+
+
+def chain_from_blocks(blocks: list[ConditionalBlock], keys, n: int, w_key: int | None, nW: int) -> ConditionalChain:
+    """Arrange conditionals (any order) of frames ``keys`` (time order) into a chain."""
+    T = len(keys)
+    pos = {int(k): i for i, k in enumerate(keys)}
+    R = np.zeros((T, n, n))
+    S = np.zeros((T, n, n))
+    U = np.zeros((T, n, nW))
+    d = np.zeros((T, n))
+    for c in blocks:
+        i = pos[c.key]
+        R[i] = c.R
+        d[i] = c.d
+        for sk, blk in zip(c.sep, c.S):
+            if w_key is not None and sk == w_key:
+                U[i] = blk
+            else:
+                assert pos.get(sk) == i + 1, f"separator {sk} of frame {c.key} is not the next frame"
+                S[i] = blk
+    return ConditionalChain(R, S, U, d)
+
+
+def conditionals_of(bn, dims: dict[int, int]) -> list[ConditionalBlock]:  # noqa: D401
+    """The conditionals of a ``gtsam.GaussianBayesNet`` (one frontal variable each); ``dims``
+    maps keys to dimensions (the wrapper does not expose them)."""
     out = []
     for i in range(bn.size()):
         c = bn.at(i)
         keys = [int(k) for k in c.keys()]
-        S_all = c.S()
+        # R(), S(), d() are views into the conditional's storage, freed with the Bayes net:
+        # copy them now
+        S_all = np.array(c.S(), copy=True)
         blocks, col = [], 0
         for k in keys[1:]:  # GTSAM keeps the separator blocks contiguous, in key order
             blocks.append(S_all[:, col:col + dims[k]])
             col += dims[k]
         assert col == S_all.shape[1], "separator dimensions do not add up"
-        out.append(ConditionalBlock(keys[0], c.R(), tuple(keys[1:]), tuple(blocks), c.d()))
+        out.append(ConditionalBlock(keys[0], np.array(c.R(), copy=True), tuple(keys[1:]), tuple(blocks),
+                                    np.array(c.d(), copy=True)))
     return out
 
 
-def backward_covariances(conds: list[ConditionalBlock], w_key: int | None, dims: dict[int, int],
-                         want_lag_one: bool = False):
-    """Marginal covariances from conditionals in elimination order (see module docstring).
+@njit(cache=True)
+def _upper_solve(R, b):
+    n = b.size
+    x = np.empty(n)
+    for i in range(n - 1, -1, -1):
+        s = b[i]
+        for j in range(i + 1, n):
+            s -= R[i, j] * x[j]
+        x[i] = s / R[i, i]
+    return x
 
-    ``dims`` maps every key to its dimension. Returns ``(cov, cov_w, Sigma_W, lag1)``:
-    ``cov[key]`` (n_k, n_k), ``cov_w[key]`` (n_k, nW) cross-covariance with the constants,
-    ``Sigma_W`` (nW, nW) or None, and (if asked) ``lag1[key]`` = Cov(X_k, X_next).
-    """
-    cov: dict[int, np.ndarray] = {}
-    cov_w: dict[int, np.ndarray] = {}
-    lag1: dict[int, np.ndarray] = {}
-    nW = dims.get(w_key, 0) if w_key is not None else 0
-    Sigma_W = None
-    for c in reversed(conds):
-        Ri = scipy.linalg.solve_triangular(c.R, np.eye(c.R.shape[0]), lower=False)
+
+@njit(cache=True)
+def _upper_inverse(R):
+    n = R.shape[0]
+    Ri = np.zeros((n, n))
+    for c in range(n):
+        e = np.zeros(n)
+        e[c] = 1.0
+        Ri[:, c] = _upper_solve(R, e)
+    return Ri
+
+
+@njit(cache=True)
+def _back_substitute(R, S, U, d, dW):
+    T, n = d.shape
+    dX = np.empty((T, n))
+    for t in range(T - 1, -1, -1):
+        rhs = d[t] - U[t] @ dW
+        if t < T - 1:
+            rhs -= S[t] @ dX[t + 1]
+        dX[t] = _upper_solve(R[t], rhs)
+    return dX
+
+
+def back_substitute(chain: ConditionalChain, dW: np.ndarray) -> np.ndarray:
+    """δX (T, n) of a chain given the constants' step δW (nW,)."""
+    return _back_substitute(chain.R, chain.S, chain.U, chain.d, np.ascontiguousarray(dW, dtype=float))
+
+
+@njit(cache=True)
+def _chain_covariances(R, S, U, Sigma_W):
+    T, n, _ = R.shape
+    nW = U.shape[2]
+    cov = np.empty((T, n, n))
+    cw = np.empty((T, n, nW))
+    for t in range(T - 1, -1, -1):
+        Ri = _upper_inverse(R[t])
         own = Ri @ Ri.T
-        if c.key == w_key:
-            assert not c.sep, "the constants must be eliminated last"
-            Sigma_W = own
-            continue
-        if not c.sep:
-            cov[c.key] = own
-            cov_w[c.key] = np.zeros((own.shape[0], nW))
-            continue
-        # separator: at most one frame variable and the constants
-        xs = [k for k in c.sep if k != w_key]
-        assert len(xs) <= 1, f"unexpected separator {c.sep}: the ordering must be frames then constants"
-        # Σ_s in the conditional's separator order
-        blocks = {}
-        for a in c.sep:
-            for b in c.sep:
-                if a == b:
-                    blocks[a, b] = Sigma_W if a == w_key else cov[a]
-                elif a == w_key:
-                    blocks[a, b] = cov_w[b].T
-                else:
-                    blocks[a, b] = cov_w[a]
-        Ssep = np.block([[blocks[a, b] for b in c.sep] for a in c.sep])
-        S = np.hstack(c.S)
-        G = -Ri @ S
-        GS = G @ Ssep
-        cov[c.key] = own + GS @ G.T
-        col = 0
-        cw = np.zeros((own.shape[0], nW))
-        for a in c.sep:
-            n = dims[a]
-            if a == w_key:
-                cw = GS[:, col:col + n]
-            elif want_lag_one:
-                lag1[c.key] = GS[:, col:col + n]
-            col += n
-        cov_w[c.key] = cw
-    return cov, cov_w, Sigma_W, lag1
+        Gw = -Ri @ U[t]
+        if t < T - 1:
+            Gs = -Ri @ S[t]
+            A = Gs @ cov[t + 1] + Gw @ cw[t + 1].T  # G Σ_sep, first block column
+            B = Gs @ cw[t + 1] + Gw @ Sigma_W  # G Σ_sep, W block column
+            cov[t] = own + A @ Gs.T + B @ Gw.T
+            cw[t] = B
+        else:
+            B = Gw @ Sigma_W
+            cov[t] = own + B @ Gw.T
+            cw[t] = B
+        cov[t] = 0.5 * (cov[t] + cov[t].T)
+    return cov, cw
+
+
+def chain_covariances(chain: ConditionalChain, Sigma_W: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Marginal covariances (T, n, n) of every frame and cross-covariances (T, n, nW) with the
+    constants, given the constants' marginal covariance ``Sigma_W`` (nW, nW)."""
+    return _chain_covariances(chain.R, chain.S, chain.U, np.ascontiguousarray(Sigma_W, dtype=float))
+
+
+def upper_covariance(R: np.ndarray) -> np.ndarray:
+    """``R⁻¹ R⁻ᵀ`` for upper-triangular ``R``."""
+    if R.size == 0:
+        return np.zeros((0, 0))
+    Ri = _upper_inverse(np.ascontiguousarray(R, dtype=float))
+    return Ri @ Ri.T

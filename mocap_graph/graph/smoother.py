@@ -15,7 +15,8 @@ Initialisation (``init``):
 - ``"x0"``: every frame at the prior mean (needs more iterations; fine for mild problems).
 - or an explicit list of (T_i, nX) state trajectories via ``smooth(..., X_init=...)``.
 
-Marginals: :func:`.marginals.backward_covariances` on the conditionals of the final elimination.
+Linear solves eliminate each trial :data:`CHUNK` frames at a time (:func:`solve_linear`);
+marginals come from the kept conditionals (:func:`.marginals.chain_covariances`).
 In the linear-Gaussian case the result equals a Kalman filter followed by a Rauch-Tung-Striebel
 smoother (``tests/test_graph_linear.py``).
 """
@@ -35,10 +36,17 @@ from ..model import KinematicModel
 from ..priors import Priors
 from ..results import Estimate
 from .factors import W_KEY, GraphProblem, RobustLoss
-from .marginals import backward_covariances, conditionals_from_bayes_net
+import gtsam
+
+from .marginals import (ConditionalChain, back_substitute, chain_covariances, chain_from_blocks,
+                        conditionals_of, upper_covariance)
 
 __all__ = ["SmootherConfig", "IterationRecord", "SmootherResult", "smooth", "smooth_trials",
-           "solve_problem"]
+           "solve_problem", "solve_linear", "marginals"]
+
+#: Frames linearised and eliminated per GTSAM call. Memory stays bounded and the cost per frame
+#: flat (one graph over 20 000 frames costs 1.8x per frame and 2.4 GB; README "Performance").
+CHUNK = 1000
 
 
 @dataclass(frozen=True)
@@ -215,16 +223,11 @@ def solve_problem(problem: GraphProblem, config: SmootherConfig | None = None,
 def _gauss_newton(problem: GraphProblem, cfg: SmootherConfig, Xp, w):
     """Gauss-Newton with backtracking on ``F``; returns (Xp, w, F, history, converged)."""
     t1 = time.perf_counter()
-    ordering = problem.ordering()
     F = problem.objective(Xp, w)
     history: list[IterationRecord] = []
     converged = cfg.max_iter == 0
     for it in range(1, cfg.max_iter + 1):
-        gfg = problem.linearize(Xp, w)
-        delta = gfg.eliminateSequential(ordering).optimize()
-        dX = [np.array([delta.at(int(k)) for k in problem.frame_keys(i)]).reshape(Xp[i].shape)
-              if problem.nPa else np.zeros_like(Xp[i]) for i in range(problem.n_trials)]
-        dw = delta.at(W_KEY) if problem.nWa else np.zeros(0)
+        dX, dw, _, _ = solve_linear(problem, Xp, w)
         s = 1.0
         accepted = False
         for _ in range(cfg.max_halvings + 1):
@@ -254,16 +257,98 @@ def _gauss_newton(problem: GraphProblem, cfg: SmootherConfig, Xp, w):
     return Xp, w, F, history, converged
 
 
-def marginal_blocks(problem: GraphProblem, Xp: list[np.ndarray], w: np.ndarray):
-    """Marginal covariances at (Xp, w): ``(cov, cov_w, Sigma_W)`` keyed by frame key (see
-    :func:`.marginals.backward_covariances`)."""
-    gfg = problem.linearize(Xp, w)
-    bn = gfg.eliminateSequential(problem.ordering())
-    dims = {int(k): problem.nPa for i in range(problem.n_trials) for k in problem.frame_keys(i)}
-    dims[W_KEY] = problem.nWa
-    conds = conditionals_from_bayes_net(bn, dims)
-    cov, cov_w, Sig_W, _ = backward_covariances(conds, W_KEY if problem.nWa else None, dims)
-    return cov, cov_w, Sig_W
+def _summary_on_w(g: gtsam.GaussianFactorGraph) -> gtsam.GaussianFactorGraph:
+    """Factors on the constants only, squashed into one ``‖R_w δW - d_w‖²`` (square-root form)."""
+    o = gtsam.Ordering()
+    o.push_back(W_KEY)
+    bn = g.eliminateSequential(o)
+    c = bn.at(0)
+    R, d = np.array(c.R(), copy=True), np.array(c.d(), copy=True)  # views into bn's storage
+    out = gtsam.GaussianFactorGraph()
+    out.add(gtsam.JacobianFactor(W_KEY, R, d, gtsam.noiseModel.Unit.Create(R.shape[0])))
+    return out
+
+
+def solve_linear(problem: GraphProblem, Xp: list[np.ndarray], w: np.ndarray, chunk: int = CHUNK):
+    """One Gauss-Newton linear solve at (Xp, w), eliminating chunk by chunk.
+
+    Per trial, frames are linearised ``chunk`` at a time and eliminated in time order with
+    GTSAM (``eliminatePartialSequential``); what is left — a factor on the next frame and the
+    constants — is carried into the next chunk. The factors left on the constants by every trial
+    and the constants' prior are eliminated last. Back-substitution runs over the kept
+    conditionals (:mod:`.marginals`).
+
+    Returns ``(dX list of (T_i, nPa), dW (nWa,), chains (one ConditionalChain per trial, None
+    without frame variables), R_w (nWa, nWa))``.
+    """
+    npa, nwa = problem.nPa, problem.nWa
+    dims = {W_KEY: nwa}
+    w_graph = gtsam.GaussianFactorGraph()
+    pw = problem.prior_factor_w(w)
+    if pw is not None:
+        w_graph.add(pw)
+    chains: list[ConditionalChain | None] = []
+    for i, X in enumerate(Xp):
+        T = X.shape[0]
+        keys = problem.frame_keys(i)
+        if npa == 0:  # constants only: fold each chunk's factors into the constants' summary
+            for a in range(0, T, chunk):
+                g = gtsam.GaussianFactorGraph()
+                g.push_back(w_graph)
+                for f in problem.frame_factors(i, X, w, a, min(a + chunk, T)):
+                    g.add(f)
+                w_graph = _summary_on_w(g)
+            chains.append(None)
+            continue
+        blocks = []
+        boundary = None
+        dims.update({int(k): npa for k in keys})
+        for a in range(0, T, chunk):
+            b = min(a + chunk, T)
+            g = gtsam.GaussianFactorGraph()
+            if boundary is not None:
+                g.push_back(boundary)
+            # frame a's factor was consumed with X_{a-1} in the previous chunk; frame b's factor
+            # is needed here because it holds the Brownian link from X_{b-1}
+            for f in problem.frame_factors(i, X, w, 0 if a == 0 else a + 1, min(b + 1, T)):
+                g.add(f)
+            o = gtsam.Ordering()
+            for t in range(a, b):
+                o.push_back(int(keys[t]))
+            bn, boundary = g.eliminatePartialSequential(o)
+            blocks += conditionals_of(bn, dims)
+        if nwa and boundary is not None and boundary.size():
+            w_graph.push_back(boundary)  # what the trial says about the constants
+        chains.append(chain_from_blocks(blocks, keys, npa, W_KEY if nwa else None, nwa))
+    if nwa:
+        o = gtsam.Ordering()
+        o.push_back(W_KEY)
+        bn = w_graph.eliminateSequential(o)
+        c = bn.at(0)
+        Rw = np.array(c.R(), copy=True)  # views into bn's storage: copy before it goes
+        dw = np.linalg.solve(Rw, np.array(c.d(), copy=True))
+    else:
+        Rw, dw = np.zeros((0, 0)), np.zeros(0)
+    dX = [back_substitute(ch, dw) if ch is not None else np.zeros((X.shape[0], 0))
+          for ch, X in zip(chains, Xp)]
+    return dX, dw, chains, Rw
+
+
+def marginals(problem: GraphProblem, Xp: list[np.ndarray], w: np.ndarray):
+    """Marginal covariances at (Xp, w): ``(covs, cross, Sigma_W)`` with, per trial, ``covs[i]``
+    (T_i, nPa, nPa) and ``cross[i]`` (T_i, nPa, nWa) = Cov(X_k, W); ``Sigma_W`` (nWa, nWa)."""
+    _, _, chains, Rw = solve_linear(problem, Xp, w)
+    Sig_W = upper_covariance(Rw)
+    covs, cross = [], []
+    for ch, X in zip(chains, Xp):
+        if ch is None:
+            covs.append(np.zeros((X.shape[0], 0, 0)))
+            cross.append(np.zeros((X.shape[0], 0, problem.nWa)))
+        else:
+            c, cw = chain_covariances(ch, Sig_W)
+            covs.append(c)
+            cross.append(cw)
+    return covs, cross, Sig_W
 
 
 def _inactive_variance(problem: GraphProblem, T: int) -> np.ndarray:
@@ -278,7 +363,7 @@ def _finish(problem: GraphProblem, Xp, w, F, cfg: SmootherConfig, history, conve
     m = problem.model
     p, c = problem.p_idx, problem.w_idx
     if cfg.marginals:
-        cov, cov_w, Sig_W = marginal_blocks(problem, Xp, w)
+        covs, cross, Sig_W = marginals(problem, Xp, w)
     estimates = []
     for i in range(problem.n_trials):
         T = problem.Ys[i].shape[0]
@@ -286,19 +371,18 @@ def _finish(problem: GraphProblem, Xp, w, F, cfg: SmootherConfig, history, conve
         var = _inactive_variance(problem, T)
         S_last = np.diag(var[-1])
         if cfg.marginals:
-            keys = problem.frame_keys(i)
             if p.size:
-                var[:, p] = np.array([np.diag(cov[int(k)]) for k in keys])
+                var[:, p] = np.einsum("tii->ti", covs[i])
             if c.size:
                 var[:, c] = np.diag(Sig_W)[None, :]
             S_last = np.diag(var[-1]).copy()
             if p.size:
-                S_last[np.ix_(p, p)] = cov[int(keys[-1])]
+                S_last[np.ix_(p, p)] = covs[i][-1]
             if c.size:
                 S_last[np.ix_(c, c)] = Sig_W
                 if p.size:
-                    S_last[np.ix_(p, c)] = cov_w[int(keys[-1])]
-                    S_last[np.ix_(c, p)] = cov_w[int(keys[-1])].T
+                    S_last[np.ix_(p, c)] = cross[i][-1]
+                    S_last[np.ix_(c, p)] = cross[i][-1].T
         else:
             var[:] = np.nan
         lin = problem.evaluate(i, Xp[i], w, jacobian=False)
