@@ -58,7 +58,7 @@ def main(argv=None) -> dict:
     x0 = np.array([0.0, 0.0, 0.0])   # the tilt starts 0.3 rad (one prior std) off
 
     # 4. The toolbox's two filters and the factor-graph smoother, line by line as in Matlab.
-    X, Err, S_T, Res, Pred, Cost = compat.estimate(Y, x0, S, segment, map_, info, R, V)
+    X, Err, S_T, Res, Pred, Cost = compat.estimate(Y, x0, S, segment, map_, info, R, V)  # noqa: RUF059
     X_ekf, Err_ekf, *_ = compat.estimate_ekf(Y, x0, S, segment, map_, info, R, V)
     X_sm, Err_sm, *_ = compat.smooth(Y, x0, S, segment, map_, info, R, V)
 

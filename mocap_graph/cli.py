@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["main", "error_metrics", "EstimatorRun"]
+__all__ = ["EstimatorRun", "error_metrics", "main"]
 
 EXIT_OK = 0
 EXIT_INPUT = 2
@@ -210,6 +210,7 @@ def _load_hand(file: str | None):
     import scipy.io
 
     import mocap_graph as mg
+
     from .data import data_path, load_mat
     from .errors import DataNotFoundError
 
@@ -229,6 +230,7 @@ def _load_hand(file: str | None):
 
 def cmd_hand(args: argparse.Namespace) -> int:
     import mocap_graph as mg
+
     from .errors import DataNotFoundError
 
     try:
@@ -294,7 +296,7 @@ def _read_segment_file(path: str) -> np.ndarray:
     p = Path(path)
     if not p.is_file():
         raise DataNotFoundError(f"segment file {path!r} does not exist")
-    rows = []
+    rows: list[list[float]] = []
     for lineno, line in enumerate(p.read_text().splitlines(), start=1):
         text = line.split("#")[0].split("%")[0].replace(",", " ").strip()
         if not text:

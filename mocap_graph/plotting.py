@@ -27,7 +27,7 @@ from .errors import DataShapeError, require_extra
 from .model import KinematicModel
 from .results import Estimate
 
-__all__ = ["plot_states", "plot_filter_vs_smoother", "plot_residuals", "pyplot"]
+__all__ = ["plot_filter_vs_smoother", "plot_residuals", "plot_states", "pyplot"]
 
 Z95 = 1.96
 _COLORS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown")

@@ -59,7 +59,7 @@ def test_demo_prints_table_and_writes_plot(tmp_path, capsys):
 
 def test_python_m_mocap_graph_demo(tmp_path):
     p = subprocess.run([sys.executable, "-m", "mocap_graph", "demo", "--frames", "80"],
-                       cwd=tmp_path, env=_env(), capture_output=True, text=True, timeout=180)
+                       cwd=tmp_path, env=_env(), capture_output=True, text=True, timeout=180, check=False)
     assert p.returncode == 0, p.stderr
     assert set(_table(p.stdout)) == set(ESTIMATORS)
     if "no plot written" not in p.stdout:
@@ -70,7 +70,7 @@ def test_demo_without_matplotlib_still_prints_the_table(tmp_path):
     code = ("import sys; sys.modules['matplotlib'] = None; sys.modules['matplotlib.pyplot'] = None\n"
             "from mocap_graph.cli import main; sys.exit(main(['demo', '--frames', '60']))")
     p = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env=_env(), capture_output=True,
-                       text=True, timeout=180)
+                       text=True, timeout=180, check=False)
     assert p.returncode == 0, p.stderr
     assert set(_table(p.stdout)) == set(ESTIMATORS)
     assert "mocap_graph[plot]" in p.stderr and "mocap_graph[plot]" in p.stdout

@@ -121,7 +121,7 @@ def test_example_runs_as_a_script(tmp_path):
                MPLBACKEND="Agg")
     p = subprocess.run([sys.executable, str(EXAMPLES / "example2.py"), "--frames", "200",
                         "--out", "e2.png"], cwd=tmp_path, env=env, capture_output=True, text=True,
-                       timeout=120)
+                       timeout=120, check=False)
     assert p.returncode == 0, p.stderr
     assert "3. batch smoother" in p.stdout
     _png_ok(tmp_path / "e2.png")
