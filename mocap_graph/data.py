@@ -1,8 +1,8 @@
 """Where the real recordings and reference outputs live, and how to load them.
 
 The files are not part of the package (see ``../shared/data/README.md``). They are looked up in
-``$MOCAP_GRAPH_DATA`` if set, else in ``../shared/data`` relative to the current directory and to
-the source checkout. Nothing is downloaded.
+``$MOCAP_GRAPH_DATA`` if set (and only there), else in ``../shared/data`` relative to the current
+directory and to the source checkout. Nothing is downloaded.
 """
 
 from __future__ import annotations
@@ -12,16 +12,16 @@ from pathlib import Path
 
 from .errors import DataNotFoundError
 
-__all__ = ["data_root", "data_path", "load_mat"]
+__all__ = ["data_path", "data_root", "load_mat"]
 
 _ENV = "MOCAP_GRAPH_DATA"
 
 
 def _candidates() -> list[Path]:
-    out: list[Path] = []
     env = os.environ.get(_ENV)
-    if env:
-        out.append(Path(env))
+    if env:  # an explicit folder is the only place looked in
+        return [Path(env)]
+    out: list[Path] = []
     out.append(Path.cwd() / ".." / "shared" / "data")
     here = Path(__file__).resolve().parent  # .../mocap_graph
     out.append(here.parent.parent / "shared" / "data")

@@ -21,7 +21,7 @@ import numpy as np
 from .errors import DataShapeError, OptionError
 from .model import Category, KinematicModel
 
-__all__ = ["Priors", "compressed_priors", "check_priors"]
+__all__ = ["Priors", "check_priors", "compressed_priors"]
 
 
 @dataclass(frozen=True)
@@ -97,7 +97,7 @@ def check_priors(model: KinematicModel, priors: Priors) -> Priors:
         if not np.all(np.isfinite(m)):
             raise DataShapeError(f"{name} has non-finite entries")
         if not np.allclose(m, m.T, rtol=1e-10, atol=1e-12 * max(1.0, np.abs(m).max())):
-            i, j = np.unravel_index(np.argmax(np.abs(m - m.T)), m.shape)
+            i, j = (int(v) for v in np.unravel_index(np.argmax(np.abs(m - m.T)), m.shape))
             raise DataShapeError(f"{name} must be symmetric: entry ({i + 1},{j + 1}) = {m[i, j]} but ({j + 1},{i + 1}) = {m[j, i]}")
         d = np.diag(m)
         if np.any(d < 0):

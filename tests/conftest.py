@@ -44,3 +44,15 @@ def load_ref(data_dir):
         return cache[name]
 
     return _load
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item, call):
+    """Under MOCAP_GRAPH_REQUIRE_DATA=1 (CI) a skipped test is a failure: CI installs every test
+    extra and has the data, so a skip there can only hide something broken."""
+    outcome = yield
+    rep = outcome.get_result()
+    if _require() and rep.skipped and not hasattr(rep, "wasxfail"):
+        rep.outcome = "failed"
+        reason = rep.longrepr[2] if isinstance(rep.longrepr, tuple) else str(rep.longrepr)
+        rep.longrepr = f"skipped under MOCAP_GRAPH_REQUIRE_DATA=1: {reason}"

@@ -6,7 +6,6 @@ matrix M), never hard-coded from a previous run.
 
 from __future__ import annotations
 
-import importlib
 import time
 
 import numpy as np
@@ -29,7 +28,7 @@ from mocap_graph.observability import (
     sample_configurations,
 )
 from mocap_graph.observability._linalg import canonical_basis
-from mocap_graph.priors import Priors, compressed_priors
+from mocap_graph.priors import compressed_priors
 
 
 def _subspace_distance(A: np.ndarray, B: np.ndarray) -> float:
@@ -249,8 +248,7 @@ def test_frames_information_equals_dense_marginal(load_ref):
         cols = np.r_[np.arange(i * nP, (i + 1) * nP), np.arange(n * nP, n * nP + nW)]
         Jx = np.hstack([Jo[:, m.time_varying_indices], Jo[:, m.constant_indices]])
         H[np.ix_(cols, cols)] += Jx.T @ Vi @ Jx
-    if np.linalg.matrix_rank(H) < H.shape[0]:
-        pytest.skip("random masks made a frame's time-varying block singular")
+    assert np.linalg.matrix_rank(H) == H.shape[0], "the seeded masks must keep every frame determined"
     marg = np.linalg.inv(H)[n * nP:, n * nP:]
     np.testing.assert_allclose(np.linalg.inv(np.linalg.inv(S0w) + info), marg, rtol=1e-7, atol=1e-10)
 
@@ -287,12 +285,8 @@ def test_hand_recording_identifiability_independent_frames(hand, hand_recording)
 
 
 def test_recording_identifiability_smoother(hand, hand_recording):
-    try:
-        smooth = importlib.import_module("mocap_graph.graph").smooth
-    except (ImportError, AttributeError):
-        with pytest.raises(OptionError, match="independent-frames"):
-            recording_identifiability(hand, *hand_recording, method="smoother")
-        pytest.skip("mocap_graph.graph.smooth is not available yet")
+    from mocap_graph.graph import smooth
+
     Y, pr = hand_recording
     res = smooth(hand, Y, pr, mode=3)
     rep = recording_identifiability(hand, Y, pr, method="smoother")

@@ -43,7 +43,7 @@ from ..model import Category, KinematicModel
 from ..priors import Priors, check_priors
 from ..residuals import _residual_batch, check_measurements
 
-__all__ = ["GraphProblem", "RobustLoss", "build_nonlinear_graph", "W_KEY"]
+__all__ = ["W_KEY", "GraphProblem", "RobustLoss", "build_nonlinear_graph"]
 
 #: Key of the constants' variable; frame variables are 0 .. (total frames - 1).
 W_KEY = 2**62
@@ -107,7 +107,7 @@ class Linearization:
     """
 
     e_meas: np.ndarray
-    A_meas: np.ndarray
+    A_meas: np.ndarray  #: empty when evaluated without Jacobians
     B_meas: np.ndarray
     weights: np.ndarray
     prediction: np.ndarray
@@ -129,20 +129,20 @@ class GraphProblem:
     Ys: list[np.ndarray]
     robust: RobustLoss | None = None
     # computed in create()
-    p_idx: np.ndarray = field(default=None, repr=False)  # active time-varying state indices
-    w_idx: np.ndarray = field(default=None, repr=False)  # active constant state indices
-    offsets: np.ndarray = field(default=None, repr=False)
-    Lw_inv: np.ndarray = field(default=None, repr=False)
-    Lc_inv: np.ndarray = field(default=None, repr=False)
-    K: np.ndarray = field(default=None, repr=False)
-    LQ_inv: np.ndarray = field(default=None, repr=False)
-    x0: np.ndarray = field(default=None, repr=False)
-    _whiten: list = field(default=None, repr=False)
+    p_idx: np.ndarray = field(default_factory=lambda: np.zeros(0, int), repr=False)  # active tv indices
+    w_idx: np.ndarray = field(default_factory=lambda: np.zeros(0, int), repr=False)  # active constants
+    offsets: np.ndarray = field(default_factory=lambda: np.zeros(0, int), repr=False)
+    Lw_inv: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)), repr=False)
+    Lc_inv: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)), repr=False)
+    K: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)), repr=False)
+    LQ_inv: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)), repr=False)
+    x0: np.ndarray = field(default_factory=lambda: np.zeros(0), repr=False)
+    _whiten: list = field(default_factory=list, repr=False)
 
     # ------------------------------------------------------------------ construction
     @classmethod
     def create(cls, model: KinematicModel, Ys, priors: Priors, *, mode: int = 3,
-               robust: RobustLoss | None = None) -> "GraphProblem":
+               robust: RobustLoss | None = None) -> GraphProblem:
         if isinstance(Ys, np.ndarray):
             Ys = [Ys]
         Ys = [check_measurements(model, Y) for Y in Ys]
@@ -292,7 +292,7 @@ class GraphProblem:
             u = np.sqrt(np.add.reduceat(e**2, m.r_start, axis=1)) if m.n_sensors else weights
             weights = self.robust.weight(u)
         if not jacobian:
-            return Linearization(e, None, None, weights, pred, r)
+            return Linearization(e, np.zeros((0, 0, 0)), np.zeros((0, 0, 0)), weights, pred, r)
         A = J[:, :, self.p_idx]
         B = J[:, :, self.w_idx]
         if M is None:
@@ -448,6 +448,7 @@ def build_nonlinear_graph(problem: GraphProblem, Xp_list: list[np.ndarray], w: n
         vals.insert(W_KEY, np.asarray(w, float))
     x0w = problem.x0[problem.w_idx]
     x0p = problem.x0[problem.p_idx]
+    Lc, K, LQ = problem.Lc_inv, problem.K, problem.LQ_inv
 
     def _check(H, shapes):
         for h, s in zip(H, shapes):
@@ -470,7 +471,6 @@ def build_nonlinear_graph(problem: GraphProblem, Xp_list: list[np.ndarray], w: n
             if npa:
                 vals.insert(k, np.asarray(Xp[t], float))
         if npa:
-            Lc, K = problem.Lc_inv, problem.K
             if nwa:
                 def prior_c(this, v, H, k0=keys[0]):
                     dw = v.atVector(W_KEY) - x0w
@@ -488,7 +488,6 @@ def build_nonlinear_graph(problem: GraphProblem, Xp_list: list[np.ndarray], w: n
                         H[0] = Lc.copy()
                     return e
                 g.add(gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(npa), [keys[0]], prior_c1))
-            LQ = problem.LQ_inv
             for a, b in zip(keys[:-1], keys[1:]):
                 def brown(this, v, H, a=a, b=b):
                     e = LQ @ (v.atVector(b) - v.atVector(a))
@@ -520,8 +519,9 @@ def build_nonlinear_graph(problem: GraphProblem, Xp_list: list[np.ndarray], w: n
                     return e
 
                 nrow = m.nR if s is None else rows.stop - rows.start
-                noise = gtsam.noiseModel.Unit.Create(nrow)
+                noise: gtsam.noiseModel.Base = gtsam.noiseModel.Unit.Create(nrow)
                 if s is not None:
+                    assert problem.robust is not None
                     est = (gtsam.noiseModel.mEstimator.Huber.Create(problem.robust.scale)
                            if problem.robust.kind == "huber"
                            else gtsam.noiseModel.mEstimator.Cauchy.Create(problem.robust.scale))

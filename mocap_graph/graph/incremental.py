@@ -32,10 +32,11 @@ from __future__ import annotations
 
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import gtsam
 import numpy as np
+import scipy.linalg
 
 from .._threads import single_threaded_blas
 from ..errors import DataShapeError, OptionError
@@ -44,9 +45,15 @@ from ..priors import Priors
 from ..residuals import check_measurements
 from ..results import Estimate
 from .factors import W_KEY, GraphProblem
-from .marginals import ConditionalBlock, chain_covariances, chain_from_blocks, conditionals_of, upper_covariance
+from .marginals import (
+    ConditionalBlock,
+    chain_covariances,
+    chain_from_blocks,
+    conditionals_of,
+    upper_covariance,
+)
 
-__all__ = ["IncrementalConfig", "IncrementalSolver", "IncrementalResult", "estimate_incremental"]
+__all__ = ["IncrementalConfig", "IncrementalResult", "IncrementalSolver", "estimate_incremental"]
 
 
 @dataclass(frozen=True)
@@ -133,7 +140,7 @@ class IncrementalSolver:
         if self.nwa:
             self._priors.append(_PriorFactor((W_KEY,), (p.Lw_inv,), (p.x0[p.w_idx].copy(),), np.zeros(self.nwa)))
         self._kept: list[ConditionalBlock] = []
-        self._kept_lin: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+        self._kept_lin: list[tuple[np.ndarray, np.ndarray | None, np.ndarray]] = []
         self._n = 0
         # per-frame outputs
         self._fX: list[np.ndarray] = []
@@ -319,7 +326,7 @@ class IncrementalSolver:
         p = self.problem
         kj = self._keys[0]
         has_next = len(self._keys) > 1 and self.npa > 0
-        kn = self._keys[1] if has_next else None
+        kn = self._keys[1] if has_next else -1  # -1: no next frame (mode 2, or the trial's end)
         npa, nwa = self.npa, self.nwa
         cols = {kj: (0, npa)}
         off = npa
@@ -358,7 +365,7 @@ class IncrementalSolver:
             rows.append(M)
             rhs.append(-(p.LQ_inv @ (self._Xw[1] - self._Xw[0])))
         Ab = np.hstack([np.vstack(rows), np.concatenate(rhs)[:, None]])
-        Rf = np.linalg.qr(Ab, mode="r")
+        Rf = scipy.linalg.qr(Ab, mode="r", check_finite=False)[0]
         if Rf.shape[0] < ncol + 1:  # fewer rows than unknowns: pad (zero information)
             Rf = np.vstack([Rf, np.zeros((ncol + 1 - Rf.shape[0], ncol + 1))])
         if npa:

@@ -27,8 +27,13 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-__all__ = ["ConditionalBlock", "ConditionalChain", "chain_from_blocks", "back_substitute",
-           "chain_covariances"]
+__all__ = [
+    "ConditionalBlock",
+    "ConditionalChain",
+    "back_substitute",
+    "chain_covariances",
+    "chain_from_blocks",
+]
 
 
 @dataclass(frozen=True)
@@ -78,7 +83,7 @@ def chain_from_blocks(blocks: list[ConditionalBlock], keys, n: int, w_key: int |
     return ConditionalChain(R, S, U, d)
 
 
-def conditionals_of(bn, dims: dict[int, int]) -> list[ConditionalBlock]:  # noqa: D401
+def conditionals_of(bn, dims: dict[int, int]) -> list[ConditionalBlock]:
     """The conditionals of a ``gtsam.GaussianBayesNet`` (one frontal variable each); ``dims``
     maps keys to dimensions (the wrapper does not expose them)."""
     out = []

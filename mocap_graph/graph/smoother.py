@@ -27,6 +27,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 
+import gtsam
 import numpy as np
 
 from .._threads import single_threaded_blas
@@ -36,13 +37,25 @@ from ..model import KinematicModel
 from ..priors import Priors
 from ..results import Estimate
 from .factors import W_KEY, GraphProblem, RobustLoss
-import gtsam
+from .marginals import (
+    ConditionalChain,
+    back_substitute,
+    chain_covariances,
+    chain_from_blocks,
+    conditionals_of,
+    upper_covariance,
+)
 
-from .marginals import (ConditionalChain, back_substitute, chain_covariances, chain_from_blocks,
-                        conditionals_of, upper_covariance)
-
-__all__ = ["SmootherConfig", "IterationRecord", "SmootherResult", "smooth", "smooth_trials",
-           "solve_problem", "solve_linear", "marginals"]
+__all__ = [
+    "IterationRecord",
+    "SmootherConfig",
+    "SmootherResult",
+    "marginals",
+    "smooth",
+    "smooth_trials",
+    "solve_linear",
+    "solve_problem",
+]
 
 #: Frames linearised and eliminated per GTSAM call. Memory stays bounded and the cost per frame
 #: flat (one graph over 20 000 frames costs 1.8x per frame and 2.4 GB; README "Performance").

@@ -54,14 +54,14 @@ from ..residuals import evaluate_residuals
 from ._linalg import batched_rank, canonical_basis, null_space, orthonormalize, uncompensable_part
 
 __all__ = [
-    "ObservabilityConfig",
     "NullDirection",
-    "TestResult",
+    "ObservabilityConfig",
     "ObservabilityReport",
-    "observability",
+    "TestResult",
     "check",
-    "sample_configurations",
     "noise_free_jacobians",
+    "observability",
+    "sample_configurations",
 ]
 
 TEST_ESTIMATION = "estimation"
@@ -128,7 +128,9 @@ def noise_free_jacobians(model: KinematicModel, X) -> np.ndarray:
         if model.sensor[model.sensor_segments[i]] == SensorType.QUATERNION:
             Y0[:, model.y_start[i]] = 1.0
     pred = evaluate_residuals(model, Y0, X, jacobian=False).prediction
-    return evaluate_residuals(model, pred, X, jacobian=True).jacobian
+    J = evaluate_residuals(model, pred, X, jacobian=True).jacobian
+    assert J is not None
+    return J
 
 
 # --------------------------------------------------------------------------- results
@@ -433,8 +435,8 @@ def observability(model: KinematicModel, *, parms=None, seed: int | None = None,
     Jp, Jw = J[..., tv], J[..., cs]
     names_p = tuple(model.state_names[i] for i in tv)
     names_w = tuple(model.state_names[i] for i in cs)
-    set_of = lambda i: int(i // n)  # noqa: E731
-    sample_of = lambda i: int(i % n)  # noqa: E731
+    set_of = lambda i: int(i // n)
+    sample_of = lambda i: int(i % n)
     est = _per_sample_test(model, Jp.reshape(-1, model.nR, len(tv)), names_p, TEST_ESTIMATION, cfg,
                            set_of, sample_of)
     one = _per_sample_test(model, Jw.reshape(-1, model.nR, len(cs)), names_w, TEST_ONE_SAMPLE, cfg,
@@ -445,6 +447,7 @@ def observability(model: KinematicModel, *, parms=None, seed: int | None = None,
         N, sv = _full_test(model, Jp[k], Jw[k], cfg)
         if best is None or N.shape[1] > best[0].shape[1]:
             best = (N, sv, k)
+    assert best is not None
     N, sv, kset = best
     C = canonical_basis(N)
     dirs = []
