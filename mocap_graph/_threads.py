@@ -11,7 +11,7 @@ duration of the call and restores the caller's setting afterwards.
 from __future__ import annotations
 
 import contextlib
-from typing import Iterator
+from collections.abc import Iterator
 
 from threadpoolctl import threadpool_limits
 

@@ -28,8 +28,17 @@ from .model import KinematicModel
 from .priors import Priors, compressed_priors
 from .residuals import evaluate_residuals
 
-__all__ = ["ToolboxMap", "ToolboxInfo", "prepare", "residual", "estimate", "estimate_ekf", "smooth",
-           "estimate_incremental", "check"]
+__all__ = [
+    "ToolboxInfo",
+    "ToolboxMap",
+    "check",
+    "estimate",
+    "estimate_ekf",
+    "estimate_incremental",
+    "prepare",
+    "residual",
+    "smooth",
+]
 
 
 @dataclass(frozen=True, eq=False)
@@ -109,7 +118,7 @@ def prepare(segment, mode, dt, datS, datR, datV, ratio):
     return make_map(model, mode), info, pr.S0, pr.R, pr.V
 
 
-def residual(y, x, segment, map):  # noqa: A002 - the toolbox's name
+def residual(y, x, segment, map):
     """``(r, predict, J)`` for one frame: ``r`` (nR,) with NaN on unobserved rows, ``predict``
     (nY,), ``J = ∂r/∂x`` (nR, number of active entries) over the active entries of ``map``."""
     model = _model_for(segment, map)
@@ -132,13 +141,13 @@ def _filter_args(Y, x0, S0, segment, map_, R, V):
     return model, Y.T, Priors(np.asarray(x0, float).ravel(), S0, R, V)
 
 
-def estimate(Y, x0, S0, segment, map, info, R, V):  # noqa: A002
+def estimate(Y, x0, S0, segment, map, info, R, V):
     """The Gauss-Newton filter (DESIGN §5) -> ``(X, Err, S, Res, Pred, Cost)``, toolbox-shaped."""
     model, Yt, pr = _filter_args(Y, x0, S0, segment, map, R, V)
     return gauss_newton_filter(model, Yt, pr, mode=map.mode).to_toolbox()
 
 
-def estimate_ekf(Y, x0, S0, segment, map, info, R, V):  # noqa: A002
+def estimate_ekf(Y, x0, S0, segment, map, info, R, V):
     """The EKF (DESIGN §5) -> ``(X, Err, S, Res, Pred, Cost)``, toolbox-shaped."""
     model, Yt, pr = _filter_args(Y, x0, S0, segment, map, R, V)
     return extended_kalman_filter(model, Yt, pr, mode=map.mode).to_toolbox()
@@ -157,7 +166,7 @@ def _split_options(options: dict, config_type):
     return config_type(**options)
 
 
-def smooth(Y, x0, S0, segment, map, info, R, V, **options):  # noqa: A002
+def smooth(Y, x0, S0, segment, map, info, R, V, **options):
     """Batch factor-graph smoother (all frames given all data) -> ``(X, Err, S, Res, Pred, Cost)``
     like :func:`estimate`; ``S`` is the last frame's full-state covariance, ``Cost`` each frame's
     share of the whole-trial objective. ``options`` are :class:`~mocap_graph.graph.SmootherConfig`
@@ -170,7 +179,7 @@ def smooth(Y, x0, S0, segment, map, info, R, V, **options):  # noqa: A002
     return res.estimate.to_toolbox()
 
 
-def estimate_incremental(Y, x0, S0, segment, map, info, R, V, **options):  # noqa: A002
+def estimate_incremental(Y, x0, S0, segment, map, info, R, V, **options):
     """Incremental factor-graph solver -> the *filtered* ``(X, Err, S, Res, Pred, Cost)`` (each
     frame given the data up to it), like :func:`estimate`. ``options`` are
     :class:`~mocap_graph.graph.IncrementalConfig` fields (``lag``, ``max_iter`` ...). The Pythonic
@@ -183,4 +192,4 @@ def estimate_incremental(Y, x0, S0, segment, map, info, R, V, **options):  # noq
     return res.filtered.to_toolbox()
 
 
-from .observability import check as check  # noqa: E402  (the original's observability test)
+from .observability import check as check

@@ -19,23 +19,23 @@ matrix ``[parent, joint type, sensor type, axis, category]`` with 1-based parent
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from enum import IntEnum
-from typing import Iterable, Sequence
 
 import numpy as np
 
 from .errors import ModelError
 
 __all__ = [
-    "JointType",
-    "SensorType",
-    "Category",
-    "Segment",
-    "KinematicModel",
-    "MODE_TIME_VARYING",
-    "MODE_CONSTANT",
     "MODE_BOTH",
+    "MODE_CONSTANT",
+    "MODE_TIME_VARYING",
+    "Category",
+    "JointType",
+    "KinematicModel",
+    "Segment",
+    "SensorType",
 ]
 
 
@@ -273,7 +273,7 @@ class KinematicModel:
 
     # ---------------------------------------------------------------- builders
     @classmethod
-    def from_segment_matrix(cls, segment, names: Sequence[str] | None = None) -> "KinematicModel":
+    def from_segment_matrix(cls, segment, names: Sequence[str] | None = None) -> KinematicModel:
         """Build from the seed's N x 5 matrix (1-based parents, axis codes 1..3).
 
         Row k is ``[parent, joint type, sensor type, axis, category]``; row 1 is the root
@@ -309,7 +309,7 @@ class KinematicModel:
         return cls._build(names, m[:, 0] - 1, m[:, 1], m[:, 2], axis, m[:, 4], row_offset=1)
 
     @classmethod
-    def from_segments(cls, segments: Iterable[Segment]) -> "KinematicModel":
+    def from_segments(cls, segments: Iterable[Segment]) -> KinematicModel:
         """Build from named segments; the first must be the root (``parent=None``)."""
         segs = list(segments)
         if not segs:
@@ -346,7 +346,7 @@ class KinematicModel:
                           np.array(axis), np.array(category), row_offset=0)
 
     @classmethod
-    def _build(cls, names, parent, joint, sensor, axis, category, row_offset: int) -> "KinematicModel":
+    def _build(cls, names, parent, joint, sensor, axis, category, row_offset: int) -> KinematicModel:
         """Validate the per-segment arrays and compute all layouts.
 
         ``row_offset`` is 1 when the rows are reported as matrix rows (1-based), 0 for named

@@ -26,8 +26,14 @@ from .model import Category, KinematicModel, Segment, SensorType
 from .priors import Priors, compressed_priors
 from .residuals import evaluate_residuals
 
-__all__ = ["Simulation", "smooth_random_motion", "simulate", "ArmSetup", "three_link_arm",
-           "simulate_three_link"]
+__all__ = [
+    "ArmSetup",
+    "Simulation",
+    "simulate",
+    "simulate_three_link",
+    "smooth_random_motion",
+    "three_link_arm",
+]
 
 
 @dataclass(frozen=True)

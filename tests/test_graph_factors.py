@@ -7,8 +7,8 @@ from __future__ import annotations
 import gtsam
 import numpy as np
 import pytest
-
 from helpers import random_segment_matrix
+
 from mocap_graph.errors import OptionError
 from mocap_graph.graph import SmootherConfig, smooth, smooth_trials
 from mocap_graph.graph.factors import W_KEY, GraphProblem, RobustLoss, build_nonlinear_graph
@@ -124,7 +124,7 @@ def test_robust_loss_resists_outliers():
     plain = smooth(m, Y, pr)
     robust = smooth(m, Y, pr, config=SmootherConfig(robust=RobustLoss("huber", 2.0)))
     tv = m.time_varying_indices
-    err = lambda e: np.sqrt(np.mean((e.X[:, tv] - sim.X_true[:, tv]) ** 2))  # noqa: E731
+    err = lambda e: np.sqrt(np.mean((e.X[:, tv] - sim.X_true[:, tv]) ** 2))
     assert err(robust.estimate) < 0.7 * err(plain.estimate)
 
 

@@ -39,7 +39,7 @@ def test_three_link_smoother_beats_filter_and_matches_two_pass(three_link_runs):
     whole, first, vs_two = [], [], []
     for m, sim, f, two, s in three_link_runs:
         tv = m.time_varying_indices
-        rm = lambda X, sl=slice(None): np.sqrt(np.mean((X[sl][:, tv] - sim.X_true[sl][:, tv]) ** 2))  # noqa: E731
+        rm = lambda X, sl=slice(None): np.sqrt(np.mean((X[sl][:, tv] - sim.X_true[sl][:, tv]) ** 2))
         whole.append(rm(s.estimate.X) / rm(f.X))
         first.append(rm(s.estimate.X, slice(0, 40)) / rm(f.X, slice(0, 40)))
         vs_two.append(rm(s.estimate.X) / rm(two.X))

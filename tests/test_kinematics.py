@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from helpers import assert_jacobian_matches_fd, random_segment_matrix
+
 from mocap_graph.kinematics import forward_kinematics, quat_multiply, quat_to_rotmat, rotvec_to_quat
 from mocap_graph.model import KinematicModel, SensorType
 from mocap_graph.residuals import evaluate_residuals

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from mocap_graph.errors import DataShapeError, ModelError
+from mocap_graph.filters import gauss_newton_filter
 from mocap_graph.model import KinematicModel, Segment
 from mocap_graph.priors import compressed_priors
-from mocap_graph.filters import gauss_newton_filter
 
 EX1 = np.array([[0, 0, 0, 0, 0], [1, 3, 0, 3, 1], [2, 1, 2, 1, 1], [3, 3, 4, 2, 2]])
 

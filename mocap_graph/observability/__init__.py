@@ -16,6 +16,13 @@ from .check import check as check
 from .check import noise_free_jacobians as noise_free_jacobians
 from .check import observability as observability
 from .check import sample_configurations as sample_configurations
+from .design import CalibrationPosture as CalibrationPosture
+from .design import CandidateRanking as CandidateRanking
+from .design import CandidateScore as CandidateScore
+from .design import ExtraMarker as ExtraMarker
+from .design import ExtraOrientationSensor as ExtraOrientationSensor
+from .design import Goniometer as Goniometer
+from .design import rank_candidates as rank_candidates
 from .identifiability import METHOD_INDEPENDENT_FRAMES as METHOD_INDEPENDENT_FRAMES
 from .identifiability import METHOD_SMOOTHER as METHOD_SMOOTHER
 from .identifiability import IdentifiabilityReport as IdentifiabilityReport
@@ -25,10 +32,3 @@ from .identifiability import filter_linearisation as filter_linearisation
 from .identifiability import frames_information as frames_information
 from .identifiability import identifiability as identifiability
 from .identifiability import recording_identifiability as recording_identifiability
-from .design import CalibrationPosture as CalibrationPosture
-from .design import CandidateRanking as CandidateRanking
-from .design import CandidateScore as CandidateScore
-from .design import ExtraMarker as ExtraMarker
-from .design import ExtraOrientationSensor as ExtraOrientationSensor
-from .design import Goniometer as Goniometer
-from .design import rank_candidates as rank_candidates

@@ -11,8 +11,14 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["null_space", "batched_rank", "canonical_basis", "orthonormalize", "uncompensable_part",
-           "largest_loading_sign"]
+__all__ = [
+    "batched_rank",
+    "canonical_basis",
+    "largest_loading_sign",
+    "null_space",
+    "orthonormalize",
+    "uncompensable_part",
+]
 
 
 def _column_scale(A: np.ndarray) -> np.ndarray:

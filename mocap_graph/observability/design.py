@@ -28,8 +28,9 @@ Candidates:
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Mapping, Sequence, Union
+from typing import Union
 
 import numpy as np
 
@@ -39,13 +40,13 @@ from ..priors import Priors, check_priors
 from .identifiability import constants_prior_covariance, frames_information
 
 __all__ = [
+    "CalibrationPosture",
+    "Candidate",
+    "CandidateRanking",
+    "CandidateScore",
     "ExtraMarker",
     "ExtraOrientationSensor",
     "Goniometer",
-    "CalibrationPosture",
-    "Candidate",
-    "CandidateScore",
-    "CandidateRanking",
     "rank_candidates",
 ]
 

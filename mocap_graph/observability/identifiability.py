@@ -53,15 +53,15 @@ from ._linalg import canonical_basis, largest_loading_sign, uncompensable_part
 from .check import _combo, noise_free_jacobians
 
 __all__ = [
-    "WeakDirection",
-    "IdentifiabilityReport",
-    "identifiability",
-    "constants_prior_covariance",
-    "frames_information",
-    "filter_linearisation",
-    "recording_identifiability",
-    "METHOD_SMOOTHER",
     "METHOD_INDEPENDENT_FRAMES",
+    "METHOD_SMOOTHER",
+    "IdentifiabilityReport",
+    "WeakDirection",
+    "constants_prior_covariance",
+    "filter_linearisation",
+    "frames_information",
+    "identifiability",
+    "recording_identifiability",
 ]
 
 METHOD_SMOOTHER = "smoother"
@@ -301,7 +301,7 @@ def recording_identifiability(model: KinematicModel, Y, priors: Priors, *,
     if method == METHOD_SMOOTHER:
         try:
             graph = importlib.import_module("mocap_graph.graph")
-            smooth = getattr(graph, "smooth")
+            smooth = graph.smooth
         except (ImportError, AttributeError) as exc:
             raise OptionError("the batch smoother mocap_graph.graph.smooth is not available here; "
                               f"use method={METHOD_INDEPENDENT_FRAMES!r} (an approximation) "
