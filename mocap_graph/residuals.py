@@ -33,7 +33,7 @@ from .errors import DataShapeError
 from .kinematics import _forward, _qmul, kernel_arrays
 from .model import KinematicModel
 
-__all__ = ["ResidualEvaluation", "evaluate_residuals", "check_measurements"]
+__all__ = ["ResidualEvaluation", "check_measurements", "evaluate_residuals"]
 
 
 @njit(cache=True)
@@ -140,6 +140,33 @@ def _residual_batch(Y, X, parent, joint, axis, x_start, x_end, sens_seg, sens_ty
             _residual_into(Y[t], X[t], parent, joint, axis, x_start, x_end, col_of, x_end,
                            sens_seg, sens_type, y_start, r_start, False, rr[t], pp[t], Jdummy, p,
                            q, R, Jp, Jw)
+    return rr, pp, JJ
+
+
+@njit(cache=True)
+def _residual_batch_columns(Y, X, parent, joint, axis, x_start, x_end, sens_seg, sens_type,
+                            y_start, r_start, nR, col_of, col_end):
+    """Like :func:`_residual_batch` with Jacobians, but only for the columns of the column map
+    ``col_of``, ``col_end`` (:func:`.kinematics.column_map`): (T, nR, nC) instead of
+    (T, nR, nX). For estimators that need a few entries' derivatives (the whole-body model in
+    mode 1: 23 of 209 columns, 9x less memory and Jacobian work)."""
+    T = X.shape[0]
+    n = parent.size
+    nC = 0
+    for c in col_of:
+        if c >= 0:
+            nC += 1
+    rr = np.empty((T, nR))
+    pp = np.empty((T, Y.shape[1]))
+    JJ = np.zeros((T, nR, nC))
+    p = np.empty((n, 3))
+    q = np.empty((n, 4))
+    R = np.empty((n, 3, 3))
+    Jp = np.zeros((n, 3, nC))
+    Jw = np.zeros((n, 3, nC))
+    for t in range(T):
+        _residual_into(Y[t], X[t], parent, joint, axis, x_start, x_end, col_of, col_end, sens_seg,
+                       sens_type, y_start, r_start, True, rr[t], pp[t], JJ[t], p, q, R, Jp, Jw)
     return rr, pp, JJ
 
 
