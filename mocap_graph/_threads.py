@@ -6,17 +6,26 @@ single 8 x 8 triangular solve took 5 ms instead of 10 µs (the marginals of a 40
 1.87 s instead of 0.044 s). Our dense blocks are small (tens of rows), so BLAS threads never pay:
 the solvers run inside :func:`single_threaded_blas`, which limits BLAS to one thread for the
 duration of the call and restores the caller's setting afterwards.
+
+The controller that finds the loaded BLAS libraries is built once: building it reads
+``/proc/self/maps``, which was a third of the incremental solver's time per frame when done on
+every frame.
 """
 
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Iterator
+from typing import Iterator
 
-from threadpoolctl import threadpool_limits
+from threadpoolctl import ThreadpoolController
+
+_controller: ThreadpoolController | None = None
 
 
 @contextlib.contextmanager
 def single_threaded_blas() -> Iterator[None]:
-    with threadpool_limits(limits=1, user_api="blas"):
+    global _controller
+    if _controller is None:
+        _controller = ThreadpoolController()
+    with _controller.limit(limits=1, user_api="blas"):
         yield

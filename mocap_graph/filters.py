@@ -37,7 +37,7 @@ from .model import KinematicModel
 from .priors import Priors, check_priors
 from .residuals import _residual_into, check_measurements
 
-__all__ = ["FilterConfig", "FilterOutput", "run_filter", "gauss_newton_filter", "extended_kalman_filter"]
+__all__ = ["FilterConfig", "FilterOutput", "extended_kalman_filter", "gauss_newton_filter", "run_filter"]
 
 
 @dataclass(frozen=True)

@@ -38,8 +38,15 @@ from numba import njit
 from .errors import DataShapeError
 from .model import KinematicModel
 
-__all__ = ["Pose", "forward_kinematics", "column_map", "quat_multiply", "quat_conjugate",
-           "rotvec_to_quat", "quat_to_rotmat"]
+__all__ = [
+    "Pose",
+    "column_map",
+    "forward_kinematics",
+    "quat_conjugate",
+    "quat_multiply",
+    "quat_to_rotmat",
+    "rotvec_to_quat",
+]
 
 
 # --------------------------------------------------------------------------- quaternion helpers
@@ -293,7 +300,7 @@ def kernel_arrays(model: KinematicModel) -> KernelArrays:
     hit = _KERNEL_CACHE.get(id(model))
     if hit is not None and hit[0] is model:
         return hit[1]
-    i64 = lambda a: np.ascontiguousarray(np.asarray(a, dtype=np.int64))  # noqa: E731
+    i64 = lambda a: np.ascontiguousarray(np.asarray(a, dtype=np.int64))
     x_end = np.zeros(model.n_segments, dtype=np.int64)
     for k in range(1, model.n_segments):
         # ancestors come first, so the largest column segment k depends on is its own last one;

@@ -22,10 +22,10 @@ Two equivalent ways to linearise:
 
 - :func:`build_nonlinear_graph` makes a ``gtsam.NonlinearFactorGraph`` of ``CustomFactor`` s —
   the general, extensible form (add your own factors, robust noise models);
-- :meth:`GraphProblem.linearize` builds the same ``GaussianFactorGraph`` in bulk: Jacobians of all
-  frames from one compiled call, one ``JacobianFactor`` per frame (its Brownian and measurement
-  rows stacked). It avoids one Python callback per factor (~10 µs each plus the Jacobian) and is
-  what the solvers use. ``tests/test_graph_factors.py`` checks that both give the same
+- :meth:`GraphProblem.frame_factors` builds the same linear factors in bulk: Jacobians of a
+  block of frames from one compiled call, turned directly into ``JacobianFactor`` s. It avoids
+  one Python callback per factor (~10 µs each plus the Jacobian) and is what the solvers use
+  (:meth:`GraphProblem.linearize` assembles the whole graph from it). ``tests/test_graph_factors.py`` checks that both give the same
   information matrix.
 """
 
@@ -41,7 +41,8 @@ from ..errors import DataShapeError, OptionError
 from ..kinematics import kernel_arrays
 from ..model import Category, KinematicModel
 from ..priors import Priors, check_priors
-from ..residuals import _residual_batch, check_measurements
+from ..kinematics import column_map
+from ..residuals import _residual_batch, _residual_batch_columns, check_measurements
 
 __all__ = ["W_KEY", "GraphProblem", "RobustLoss", "build_nonlinear_graph"]
 
@@ -138,6 +139,7 @@ class GraphProblem:
     LQ_inv: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)), repr=False)
     x0: np.ndarray = field(default_factory=lambda: np.zeros(0), repr=False)
     _whiten: list = field(default_factory=list, repr=False)
+    _columns: tuple = field(default=(), repr=False)  # Jacobian column map of the active entries
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -185,6 +187,9 @@ class GraphProblem:
                    w_idx=w_idx, offsets=offsets, Lw_inv=Lw_inv, Lc_inv=Lc_inv, K=K, LQ_inv=LQ_inv,
                    x0=pr.x0.copy())
         prob._whiten = [prob._measurement_whitening(Y) for Y in Ys]
+        union = np.union1d(p_idx, w_idx)
+        col_of, col_end = column_map(model, union)
+        prob._columns = (col_of, col_end, np.searchsorted(union, p_idx), np.searchsorted(union, w_idx))
         return prob
 
     @property
@@ -275,9 +280,17 @@ class GraphProblem:
         m = self.model
         k = kernel_arrays(m)
         X = self.full_states(Xp, w)
-        r, pred, J = _residual_batch(Y, X, k.parent, k.joint, k.axis, k.x_start,
-                                     k.x_end, k.sensor_segments, k.sensor_type, k.y_start,
-                                     k.r_start, k.nR, jacobian)
+        if jacobian:
+            # Jacobian columns of the estimated entries only (in state order); the inactive
+            # ones (e.g. 186 of the gait model's 209 entries in mode 1) are never computed
+            col_of, col_end, pos_p, pos_w = self._columns
+            r, pred, J = _residual_batch_columns(Y, X, k.parent, k.joint, k.axis, k.x_start,
+                                                 k.x_end, k.sensor_segments, k.sensor_type,
+                                                 k.y_start, k.r_start, k.nR, col_of, col_end)
+        else:
+            r, pred, J = _residual_batch(Y, X, k.parent, k.joint, k.axis, k.x_start, k.x_end,
+                                         k.sensor_segments, k.sensor_type, k.y_start, k.r_start,
+                                         k.nR, False)
         missing = np.isnan(r)
         r0 = np.where(missing, 0.0, r)
         if jacobian and missing.any():
@@ -293,8 +306,8 @@ class GraphProblem:
             weights = self.robust.weight(u)
         if not jacobian:
             return Linearization(e, np.zeros((0, 0, 0)), np.zeros((0, 0, 0)), weights, pred, r)
-        A = J[:, :, self.p_idx]
-        B = J[:, :, self.w_idx]
+        A = J[:, :, pos_p]
+        B = J[:, :, pos_w]
         if M is None:
             row_scale = scale
         else:
@@ -365,43 +378,45 @@ class GraphProblem:
     def frame_factors(self, trial: int, Xp: np.ndarray, w: np.ndarray, start: int, stop: int) -> list:
         """``JacobianFactor`` s of frames ``start .. stop-1`` of a trial, linearised at (Xp, w).
 
-        Frame ``t``'s factor stacks on (X_{t-1}, X_t, W) the Brownian rows
-        ``[-L_Q⁻¹, L_Q⁻¹, 0]`` and the measurement rows ``[0, L_V⁻¹ J_p, L_V⁻¹ J_w]``; frame 0 carries
-        the prior on X_1 given W instead of the Brownian rows. Only frames ``start-1 .. stop-1``
-        are evaluated, so a trial can be linearised chunk by chunk in bounded memory.
+        Frame ``t > 0`` has a Brownian factor ``[-L_Q⁻¹, L_Q⁻¹]`` on (X_{t-1}, X_t) and a
+        measurement factor ``[L_V⁻¹ J_p, L_V⁻¹ J_w]`` on (X_t, W); frame 0 has one factor on
+        (X_1, W) stacking the prior on X_1 given W over its measurement rows. (Keeping the
+        Brownian rows apart from the measurement rows saves storing and eliminating a zero
+        block on W: 11% per iteration on the hand.) Only frames ``start-1 .. stop-1`` are
+        evaluated, so a trial can be linearised chunk by chunk in bounded memory.
         """
         npa, nwa, nR = self.nPa, self.nWa, self.model.nR
         keys = self.frame_keys(trial)
         sc, M = self._whiten[trial]
         wh = (None if sc is None else sc[start:stop], None if M is None else M[start:stop])
         lin = self.evaluate_block(self.Ys[trial][start:stop], wh, Xp[start:stop], w)
-        out = []
+        unit_m = gtsam.noiseModel.Unit.Create(nR)
         if npa == 0:
-            unit = gtsam.noiseModel.Unit.Create(nR)
-            return [gtsam.JacobianFactor(W_KEY, lin.B_meas[i], -lin.e_meas[i], unit) for i in range(stop - start)]
-        unit = gtsam.noiseModel.Unit.Create(npa + nR)
-        Aprev = np.vstack([-self.LQ_inv, np.zeros((nR, npa))])
-        Zq = np.zeros((npa, nwa))
-        for t in range(start, stop):
-            i = t - start
-            if t == 0:
-                _, e_c = self.prior_terms(Xp[0], w)
-                A0 = np.vstack([self.Lc_inv, lin.A_meas[i]])
-                b0 = -np.concatenate([e_c, lin.e_meas[i]])
-                if nwa:
-                    B0 = np.vstack([-self.Lc_inv @ self.K, lin.B_meas[i]])
-                    out.append(gtsam.JacobianFactor(int(keys[0]), A0, W_KEY, B0, b0, unit))
-                else:
-                    out.append(gtsam.JacobianFactor(int(keys[0]), A0, b0, unit))
-                continue
-            e_b = self.LQ_inv @ (Xp[t] - Xp[t - 1])
-            Acur = np.vstack([self.LQ_inv, lin.A_meas[i]])
-            b = -np.concatenate([e_b, lin.e_meas[i]])
+            return [gtsam.JacobianFactor(W_KEY, lin.B_meas[i], -lin.e_meas[i], unit_m) for i in range(stop - start)]
+        out = []
+        b_meas = -lin.e_meas
+        first = max(start, 1)
+        b_brown = -((Xp[first:stop] - Xp[first - 1:stop - 1]) @ self.LQ_inv.T)  # frames first..stop-1
+        unit_b = gtsam.noiseModel.Unit.Create(npa)
+        mLQ = -self.LQ_inv
+        if start == 0:
+            _, e_c = self.prior_terms(Xp[0], w)
+            A0 = np.vstack([self.Lc_inv, lin.A_meas[0]])
+            b0 = np.concatenate([-e_c, b_meas[0]])
+            unit0 = gtsam.noiseModel.Unit.Create(npa + nR)
             if nwa:
-                Bt = np.vstack([Zq, lin.B_meas[i]])
-                out.append(gtsam.JacobianFactor(int(keys[t - 1]), Aprev, int(keys[t]), Acur, W_KEY, Bt, b, unit))
+                B0 = np.vstack([-self.Lc_inv @ self.K, lin.B_meas[0]])
+                out.append(gtsam.JacobianFactor(int(keys[0]), A0, W_KEY, B0, b0, unit0))
             else:
-                out.append(gtsam.JacobianFactor(int(keys[t - 1]), Aprev, int(keys[t]), Acur, b, unit))
+                out.append(gtsam.JacobianFactor(int(keys[0]), A0, b0, unit0))
+        for t in range(first, stop):
+            i = t - start
+            out.append(gtsam.JacobianFactor(int(keys[t - 1]), mLQ, int(keys[t]), self.LQ_inv,
+                                            b_brown[t - first], unit_b))
+            if nwa:
+                out.append(gtsam.JacobianFactor(int(keys[t]), lin.A_meas[i], W_KEY, lin.B_meas[i], b_meas[i], unit_m))
+            else:
+                out.append(gtsam.JacobianFactor(int(keys[t]), lin.A_meas[i], b_meas[i], unit_m))
         return out
 
     def linearize(self, Xp_list: list[np.ndarray], w: np.ndarray) -> gtsam.GaussianFactorGraph:
@@ -538,5 +553,6 @@ def _single_frame(problem: GraphProblem, trial: int, t: int, xp: np.ndarray, w: 
                        problem.Lc_inv, problem.K, problem.LQ_inv, problem.x0)
     sc, M = problem._whiten[trial]
     sub._whiten = [(None if sc is None else sc[t:t + 1], None if M is None else M[t:t + 1])]
+    sub._columns = problem._columns
     del saved
     return sub.evaluate(0, xp, w)
