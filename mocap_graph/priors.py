@@ -78,6 +78,27 @@ def compressed_priors(model: KinematicModel, dt: float, datS, datR, datV: float,
     return check_priors(model, Priors(x0, np.diag(std_s**2), np.diag(dt * std_r**2), np.diag(v**2)))
 
 
+def as_covariance(name: str, mat, n: int, what: str) -> np.ndarray:
+    """``mat`` as an (n, n) covariance (a length-n vector is its diagonal), or a
+    :class:`DataShapeError` naming the matrix, the expected shape (``what``: what n counts) and
+    the offending entry: wrong shape, non-finite, not symmetric, negative diagonal."""
+    m = np.asarray(mat, float)
+    if m.ndim == 1 and m.size == n:
+        m = np.diag(m)
+    if m.shape != (n, n):
+        raise DataShapeError(f"{name} must be {n} x {n} ({what}), got shape {m.shape}")
+    if not np.all(np.isfinite(m)):
+        raise DataShapeError(f"{name} has non-finite entries")
+    if not np.allclose(m, m.T, rtol=1e-10, atol=1e-12 * max(1.0, np.abs(m).max())):
+        i, j = (int(v) for v in np.unravel_index(np.argmax(np.abs(m - m.T)), m.shape))
+        raise DataShapeError(f"{name} must be symmetric: entry ({i + 1},{j + 1}) = {m[i, j]} but ({j + 1},{i + 1}) = {m[j, i]}")
+    d = np.diag(m)
+    if np.any(d < 0):
+        i = int(np.flatnonzero(d < 0)[0])
+        raise DataShapeError(f"{name} diagonal entry {i + 1} is negative ({d[i]})")
+    return np.ascontiguousarray(m)
+
+
 def check_priors(model: KinematicModel, priors: Priors) -> Priors:
     """Validate shapes, symmetry and finiteness; returns float copies."""
     x0 = np.asarray(priors.x0, float).ravel()
@@ -86,24 +107,9 @@ def check_priors(model: KinematicModel, priors: Priors) -> Priors:
     if not np.all(np.isfinite(x0)):
         i = int(np.flatnonzero(~np.isfinite(x0))[0])
         raise DataShapeError(f"x0 entry {i + 1} ({model.state_names[i]}) is {x0[i]}")
-    out = {}
-    for name, mat, n, what in (("S0", priors.S0, model.nX, "nX"), ("R", priors.R, model.nX, "nX"),
-                               ("V", priors.V, model.nR, "nR (residual rows)")):
-        m = np.asarray(mat, float)
-        if m.ndim == 1 and m.size == n:
-            m = np.diag(m)
-        if m.shape != (n, n):
-            raise DataShapeError(f"{name} must be {n} x {n} ({what}), got shape {m.shape}")
-        if not np.all(np.isfinite(m)):
-            raise DataShapeError(f"{name} has non-finite entries")
-        if not np.allclose(m, m.T, rtol=1e-10, atol=1e-12 * max(1.0, np.abs(m).max())):
-            i, j = (int(v) for v in np.unravel_index(np.argmax(np.abs(m - m.T)), m.shape))
-            raise DataShapeError(f"{name} must be symmetric: entry ({i + 1},{j + 1}) = {m[i, j]} but ({j + 1},{i + 1}) = {m[j, i]}")
-        d = np.diag(m)
-        if np.any(d < 0):
-            i = int(np.flatnonzero(d < 0)[0])
-            raise DataShapeError(f"{name} diagonal entry {i + 1} is negative ({d[i]})")
-        out[name] = np.ascontiguousarray(m)
+    out = {name: as_covariance(name, mat, n, what)
+           for name, mat, n, what in (("S0", priors.S0, model.nX, "nX"), ("R", priors.R, model.nX, "nX"),
+                                      ("V", priors.V, model.nR, "nR (residual rows)"))}
     if np.any(np.diag(out["V"]) <= 0):
         i = int(np.flatnonzero(np.diag(out["V"]) <= 0)[0])
         raise DataShapeError(f"V diagonal entry {i + 1} ({model.residual_names[i]}) must be positive, got {np.diag(out['V'])[i]}")

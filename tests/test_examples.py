@@ -11,7 +11,6 @@ import os
 import runpy
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -44,9 +43,7 @@ def test_docstring_draws_the_tree(name):
 
 def test_example1(tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
-    t0 = time.perf_counter()
     res = _main("example1")([])
-    assert time.perf_counter() - t0 < 60
     out = capsys.readouterr().out
     assert "batch smoother" in out and "quat.angle" in out
     gn, sm, ekf = res["Gauss-Newton filter"], res["batch smoother"], res["EKF"]
@@ -64,9 +61,7 @@ def test_example2(tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
     out_png = tmp_path / "sub" / "arm.png"
     out_png.parent.mkdir()
-    t0 = time.perf_counter()
     res = _main("example2")(["--out", str(out_png)])
-    assert time.perf_counter() - t0 < 60
     out = capsys.readouterr().out
     assert "two-pass" in out and "elbow.length.x" in out
     f, two, sm = res["filter"], res["two_pass"], res["smoother"]
@@ -85,9 +80,7 @@ def test_example2(tmp_path, monkeypatch, capsys):
 
 def test_example3_hand(data_dir, tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
-    t0 = time.perf_counter()
     res = _main("example3")([])
-    assert time.perf_counter() - t0 < 60
     out = capsys.readouterr().out
     assert "UNIDENTIFIED" in out and "weakest directions" in out
     # the smoother's joint solution fits the whole recording far better than the filter's

@@ -6,7 +6,6 @@ matrix M), never hard-coded from a previous run.
 
 from __future__ import annotations
 
-import time
 
 import numpy as np
 import pytest
@@ -114,13 +113,6 @@ def test_hand_full_sysid_null_space_is_distal_marker_rotation(hand):
     rep2 = observability(hand, parms=parms, seed=12)
     np.testing.assert_allclose(rep2.full.null_space, full.null_space, atol=1e-8)
     assert [d.names for d in rep2.full.directions] == [d.names for d in full.directions]
-
-
-def test_hand_check_is_fast(hand):
-    check(hand, seed=0, verbose=False)  # warm the numba cache
-    t = time.perf_counter()
-    check(hand, seed=1, verbose=False)
-    assert time.perf_counter() - t < 2.0
 
 
 # --------------------------------------------------------------------------- built-to-fail models

@@ -369,15 +369,17 @@ class IncrementalSolver:
         if Rf.shape[0] < ncol + 1:  # fewer rows than unknowns: pad (zero information)
             Rf = np.vstack([Rf, np.zeros((ncol + 1 - Rf.shape[0], ncol + 1))])
         if npa:
-            R = Rf[:npa, :npa]
+            # copies, not views: a view would keep the whole QR factor alive with the
+            # conditional (35 KB a frame on the hand: 0.7 GB at 20 000 frames)
+            R = Rf[:npa, :npa].copy()
             seps, S = [], []
             if has_next:
                 seps.append(kn)
-                S.append(Rf[:npa, npa:2 * npa])
+                S.append(Rf[:npa, npa:2 * npa].copy())
             if nwa:
                 c0, n = cols[W_KEY]
                 seps.append(W_KEY)
-                S.append(Rf[:npa, c0:c0 + n])
+                S.append(Rf[:npa, c0:c0 + n].copy())
             self._kept.append(ConditionalBlock(kj, R, tuple(seps), tuple(S), Rf[:npa, -1].copy()))
             self._kept_lin.append((self._Xw[0].copy(), self._Xw[1].copy() if has_next else None, self._w.copy()))
         # new prior factor on (X_next, W): rows npa .. ncol of R

@@ -47,7 +47,7 @@ import numpy as np
 
 from ..errors import DataShapeError, OptionError
 from ..model import KinematicModel
-from ..priors import Priors, check_priors
+from ..priors import Priors, as_covariance, check_priors
 from ..residuals import check_measurements
 from ._linalg import canonical_basis, largest_loading_sign, uncompensable_part
 from .check import _combo, noise_free_jacobians
@@ -152,13 +152,7 @@ class IdentifiabilityReport:
 
 
 def _as_spd(name: str, A, n: int) -> np.ndarray:
-    A = np.asarray(A, float)
-    if A.ndim == 1 and A.size == n:
-        A = np.diag(A)
-    if A.shape != (n, n):
-        raise DataShapeError(f"{name} must be {n} x {n} (nW constants), got shape {A.shape}")
-    if not np.all(np.isfinite(A)):
-        raise DataShapeError(f"{name} has non-finite entries")
+    A = as_covariance(name, A, n, "nW constants")
     return 0.5 * (A + A.T)
 
 
