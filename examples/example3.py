@@ -86,7 +86,7 @@ def main(argv=None) -> dict:
         print(f"  {model.state_names[i]:<14} {f:>8.1f} {s:>8.1f}{flag}")
 
     # 4. Which constants the recording determines (prior vs posterior from the smoother).
-    rep = mg.recording_identifiability(model, Y, priors)
+    rep = mg.recording_identifiability(model, Y, priors, smoothed=sm)
     results["unidentified"] = rep.unidentified_names
     print(f"\ncalibration from the smoother ({len(sm.history)} iterations), "
           "with the posterior/prior std ratio of each constant:")

@@ -283,6 +283,9 @@ def test_recording_identifiability_smoother(hand, hand_recording):
     res = smooth(hand, Y, pr, mode=3)
     rep = recording_identifiability(hand, Y, pr, method="smoother")
     np.testing.assert_allclose(rep.posterior_std, np.sqrt(np.diag(res.W_covariance)), rtol=1e-9)
+    # a result already in hand gives the same report without smoothing again
+    again = recording_identifiability(hand, Y, pr, method="smoother", smoothed=res)
+    np.testing.assert_array_equal(again.posterior_std, rep.posterior_std)
     assert len(rep.names) == 47 and all(n in str(rep) for n in rep.names)
     np.testing.assert_allclose(rep.prior_std, 10.0)
     # the weakest directions of the smoother's information are the structural null space

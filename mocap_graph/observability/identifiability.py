@@ -283,15 +283,22 @@ def filter_linearisation(model: KinematicModel, Y, priors: Priors, *, mode: int 
 
 def recording_identifiability(model: KinematicModel, Y, priors: Priors, *,
                               method: str = METHOD_SMOOTHER, unidentified_ratio: float = 0.9,
-                              n_weakest: int = 5) -> IdentifiabilityReport:
+                              n_weakest: int = 5, smoothed=None) -> IdentifiabilityReport:
     """Which constants a recording ``Y`` (T, nY) determines, with the seed's ``priors``.
 
-    ``method="smoother"`` runs the batch factor-graph smoother
-    (``mocap_graph.graph.smooth(model, Y, priors, mode=3)``, imported lazily) and uses its
-    ``W_covariance``; ``method="independent-frames"`` uses the filter-linearised approximation
-    of :func:`frames_information` (frames treated as independent; fast, approximate).
+    ``method="smoother"`` uses the batch factor-graph smoother's ``W_covariance``: that of
+    ``smoothed`` (a :class:`~mocap_graph.graph.SmootherResult` of this recording you already
+    have) or of a new ``mocap_graph.graph.smooth(model, Y, priors, mode=3)`` (imported lazily);
+    ``method="independent-frames"`` uses the filter-linearised approximation of
+    :func:`frames_information` (frames treated as independent; fast, approximate).
     """
     Y = check_measurements(model, Y)
+    if method == METHOD_SMOOTHER and smoothed is not None:
+        if smoothed.model is not model and smoothed.model.nX != model.nX:
+            raise OptionError("smoothed was computed for another model")
+        return identifiability(model, smoothed.priors, posterior_covariance=smoothed.W_covariance,
+                               unidentified_ratio=unidentified_ratio, n_weakest=n_weakest,
+                               method=METHOD_SMOOTHER)
     if method == METHOD_SMOOTHER:
         try:
             graph = importlib.import_module("mocap_graph.graph")
