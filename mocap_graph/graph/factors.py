@@ -274,9 +274,10 @@ class GraphProblem:
         return self._measurement_whitening(check_measurements(self.model, Y))
 
     def evaluate_block(self, Y: np.ndarray, whitening, Xp: np.ndarray, w: np.ndarray,
-                       jacobian: bool = True) -> Linearization:
-        """Whitened residuals e = L_V⁻¹ r (T, nR) (zero on unobserved rows), robust-weighted,
-        and Jacobians ``A = ∂e/∂X`` (T, nR, nPa), ``B = ∂e/∂W`` (T, nR, nWa) of frames ``Y``."""
+                       jacobian: bool = True, robust: bool = True) -> Linearization:
+        """Whitened residuals e = L_V⁻¹ r (T, nR) (zero on unobserved rows), robust-weighted
+        unless ``robust=False``, and Jacobians ``A = ∂e/∂X`` (T, nR, nPa), ``B = ∂e/∂W``
+        (T, nR, nWa) of frames ``Y``."""
         m = self.model
         k = kernel_arrays(m)
         X = self.full_states(Xp, w)
@@ -301,7 +302,8 @@ class GraphProblem:
         else:
             e = np.einsum("tij,tj->ti", M, r0)
         weights = np.ones((X.shape[0], m.n_sensors))
-        if self.robust is not None:
+        robust = robust and self.robust is not None
+        if robust:
             u = np.sqrt(np.add.reduceat(e**2, m.r_start, axis=1)) if m.n_sensors else weights
             weights = self.robust.weight(u)
         if not jacobian:
@@ -314,7 +316,7 @@ class GraphProblem:
             A = np.einsum("tij,tjk->tik", M, A)
             B = np.einsum("tij,tjk->tik", M, B)
             row_scale = np.ones_like(e)
-        if self.robust is not None:
+        if robust:
             sw = np.sqrt(weights)[:, m.residual_sensor]
             e = e * sw
             row_scale = row_scale * sw
@@ -547,12 +549,6 @@ def build_nonlinear_graph(problem: GraphProblem, Xp_list: list[np.ndarray], w: n
 
 def _single_frame(problem: GraphProblem, trial: int, t: int, xp: np.ndarray, w: np.ndarray) -> Linearization:
     """Unweighted whitened residual of one frame (robust weights are the noise model's job here)."""
-    saved = problem.robust
-    sub = GraphProblem(problem.model, problem.priors, problem.mode, [problem.Ys[trial][t:t + 1]],
-                       None, problem.p_idx, problem.w_idx, np.zeros(1, np.int64), problem.Lw_inv,
-                       problem.Lc_inv, problem.K, problem.LQ_inv, problem.x0)
     sc, M = problem._whiten[trial]
-    sub._whiten = [(None if sc is None else sc[t:t + 1], None if M is None else M[t:t + 1])]
-    sub._columns = problem._columns
-    del saved
-    return sub.evaluate(0, xp, w)
+    wh = (None if sc is None else sc[t:t + 1], None if M is None else M[t:t + 1])
+    return problem.evaluate_block(problem.Ys[trial][t:t + 1], wh, xp, w, robust=False)

@@ -212,24 +212,24 @@ def solve_problem(problem: GraphProblem, config: SmootherConfig | None = None,
         t1 = time.perf_counter()
         Xp, w, F, history, converged = _gauss_newton(problem, cfg, Xp, w)
         restarts = []
-        if (X_init is None and cfg.init == "filter" and cfg.restart
-                and measurement_chi2(problem, Xp, w) > cfg.divergence_chi2):
-            chi_first = measurement_chi2(problem, Xp, w)
+        chi2 = measurement_chi2(problem, Xp, w)
+        if X_init is None and cfg.init == "filter" and cfg.restart and chi2 > cfg.divergence_chi2:
             Xr, wr = _filter_init(problem, reverse=True)
             Xr, wr, Fr, hist_r, conv_r = _gauss_newton(problem, cfg, Xr, wr)
             restarts.append({"init": "reverse filter", "objective": Fr, "first_objective": F,
-                             "first_chi2": chi_first})
+                             "first_chi2": chi2})
             if cfg.verbose:
-                print(f"  smoother: chi2 per row {chi_first:.3g} > {cfg.divergence_chi2:g}: restarted from a "
+                print(f"  smoother: chi2 per row {chi2:.3g} > {cfg.divergence_chi2:g}: restarted from a "
                       f"reverse-time filter, objective {F:.6g} -> {Fr:.6g}", file=sys.stderr)
             if Fr < F:
                 Xp, w, F, history, converged = Xr, wr, Fr, history + hist_r, conv_r
+                chi2 = measurement_chi2(problem, Xp, w)
         t_solve = time.perf_counter() - t1
         t2 = time.perf_counter()
         result = _finish(problem, Xp, w, F, cfg, history, converged)
         result.timings.update({"init": t_init, "solve": t_solve, "marginals": time.perf_counter() - t2})
         result.info["restarts"] = restarts
-        result.info["measurement_chi2"] = measurement_chi2(problem, Xp, w)
+        result.info["measurement_chi2"] = chi2
         return result
 
 
