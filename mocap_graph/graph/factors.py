@@ -302,10 +302,10 @@ class GraphProblem:
         else:
             e = np.einsum("tij,tj->ti", M, r0)
         weights = np.ones((X.shape[0], m.n_sensors))
-        robust = robust and self.robust is not None
-        if robust:
+        loss = self.robust if robust else None
+        if loss is not None:
             u = np.sqrt(np.add.reduceat(e**2, m.r_start, axis=1)) if m.n_sensors else weights
-            weights = self.robust.weight(u)
+            weights = loss.weight(u)
         if not jacobian:
             return Linearization(e, np.zeros((0, 0, 0)), np.zeros((0, 0, 0)), weights, pred, r)
         A = J[:, :, pos_p]
@@ -316,7 +316,7 @@ class GraphProblem:
             A = np.einsum("tij,tjk->tik", M, A)
             B = np.einsum("tij,tjk->tik", M, B)
             row_scale = np.ones_like(e)
-        if robust:
+        if loss is not None:
             sw = np.sqrt(weights)[:, m.residual_sensor]
             e = e * sw
             row_scale = row_scale * sw
