@@ -148,3 +148,32 @@ def test_mode_semantics(hand):
     x2[m.time_varying_indices] = s1.X[0, m.time_varying_indices]
     s2 = smooth(m, Ys[:1], Priors(x2, pr.S0, pr.R, pr.V), mode=2).estimate
     np.testing.assert_array_equal(s2.X[:, m.time_varying_indices], x2[None, m.time_varying_indices])
+
+
+def test_broad_real_orientation_gaps_filled_by_smoother(data_dir):
+    """Real orientation data (BROAD: optical reference quaternions of an IMU, 3 minutes, gaps):
+    one rotation joint seen through a quaternion sensor. With 10% of the samples withheld, the
+    smoother predicts them better than the filter, and well under a degree."""
+    h5py = pytest.importorskip("h5py")
+    with h5py.File(data_dir / "broad" / "02_undisturbed_slow_rotation_B.hdf5", "r") as f:
+        q = f["opt_quat"][:][::5]
+        dt = 5.0 / float(f.attrs["sampling_rate"])
+    m = mg.KinematicModel.from_segments([
+        mg.Segment("world", None),
+        mg.Segment("imu", "world", "rotation", category="time-varying", sensor="quaternion")])
+    pr = Priors(np.zeros(3), np.eye(3) * 4.0, np.eye(3) * dt * 2.0**2, np.eye(3) * np.radians(0.5) ** 2)
+    rng = np.random.default_rng(0)
+    held = (rng.random(len(q)) < 0.1) & ~np.isnan(q[:, 0])
+    Yw = q.copy()
+    Yw[held] = np.nan
+    f = mg.gauss_newton_filter(m, Yw, pr)
+    s = smooth(m, Yw, pr)
+
+    def angle_deg(pred, y):  # angle between unit quaternions, sign-independent
+        return 2 * np.degrees(np.arccos(np.clip(np.abs(np.sum(pred * y, axis=1)), 0, 1)))
+
+    rms_f = np.sqrt(np.mean(angle_deg(f.prediction[held], q[held]) ** 2))
+    rms_s = np.sqrt(np.mean(angle_deg(s.estimate.prediction[held], q[held]) ** 2))
+    assert held.sum() > 900 and s.converged
+    assert rms_s < 0.5 * rms_f
+    assert rms_s < 1.0
