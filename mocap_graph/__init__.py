@@ -10,6 +10,7 @@ from .errors import DataNotFoundError as DataNotFoundError
 from .errors import DataShapeError as DataShapeError
 from .errors import MissingExtraError as MissingExtraError
 from .errors import MocapGraphError as MocapGraphError
+from .errors import MocapGraphWarning as MocapGraphWarning
 from .errors import ModelError as ModelError
 from .errors import OptionError as OptionError
 from .filters import FilterConfig as FilterConfig

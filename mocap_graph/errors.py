@@ -27,6 +27,13 @@ class DataNotFoundError(MocapGraphError, FileNotFoundError):
     """A data file (recording, reference output) is not where it was looked for."""
 
 
+class MocapGraphWarning(UserWarning):
+    """An estimator or reader is not sure of its answer: not converged, a start that diverged, a
+    fit far worse than the noise model, samples down-weighted as outliers, input that was
+    repaired. The result carries the same information in its fields (``converged``,
+    ``warnings``, ``outliers``...), so code can check them without catching warnings."""
+
+
 class MissingExtraError(MocapGraphError, ImportError):
     """An optional dependency is not installed; the message names the extra to install."""
 

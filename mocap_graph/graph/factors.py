@@ -264,6 +264,13 @@ class GraphProblem:
         w = self.x0[self.w_idx].copy() if w is None else np.asarray(w, float)[...].copy()
         return Xp, w
 
+    def retract(self, Xp_list: list[np.ndarray], w: np.ndarray, dX: list[np.ndarray],
+                dw: np.ndarray, scale: float = 1.0) -> tuple[list[np.ndarray], np.ndarray]:
+        """The state after a step: ``X ⊕ s·dX`` per trial and ``w ⊕ s·dw``. Every solver moves
+        the state through this one function (today plain addition)."""
+        Xn = [x + scale * d for x, d in zip(Xp_list, dX)]
+        return Xn, w + scale * dw
+
     # ------------------------------------------------------------------ evaluation
     def evaluate(self, trial: int, Xp: np.ndarray, w: np.ndarray, jacobian: bool = True) -> Linearization:
         """Whitened measurement residuals (and Jacobians) of one trial at (Xp, w)."""

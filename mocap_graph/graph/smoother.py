@@ -244,8 +244,7 @@ def _gauss_newton(problem: GraphProblem, cfg: SmootherConfig, Xp, w):
         s = 1.0
         accepted = False
         for _ in range(cfg.max_halvings + 1):
-            Xn = [x + s * d for x, d in zip(Xp, dX)]
-            wn = w + s * dw
+            Xn, wn = problem.retract(Xp, w, dX, dw, s)
             Fn = problem.objective(Xn, wn)
             if Fn <= F:
                 accepted = True
