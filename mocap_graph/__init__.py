@@ -8,11 +8,13 @@ incremental) -> observability -> results. The original toolbox's functions are i
 
 from .errors import DataNotFoundError as DataNotFoundError
 from .errors import DataShapeError as DataShapeError
+from .errors import FileFormatError as FileFormatError
 from .errors import MissingExtraError as MissingExtraError
 from .errors import MocapGraphError as MocapGraphError
 from .errors import MocapGraphWarning as MocapGraphWarning
 from .errors import ModelError as ModelError
 from .errors import OptionError as OptionError
+from .errors import OsimFormatError as OsimFormatError
 from .filters import FilterConfig as FilterConfig
 from .filters import extended_kalman_filter as extended_kalman_filter
 from .filters import gauss_newton_filter as gauss_newton_filter

@@ -38,6 +38,45 @@ class MissingExtraError(MocapGraphError, ImportError):
     """An optional dependency is not installed; the message names the extra to install."""
 
 
+class FileFormatError(MocapGraphError, ValueError):
+    """A file does not follow its format (TRC, MOT, C3D, bioMod...).
+
+    ``FileFormatError(path, line, message)`` reads ``"{path}, line {line}: {message}"``; with
+    ``line=None`` and ``at="byte 1018"`` (or ``"parameter POINT:USED"``, ``"element <Marker>"``)
+    it reads ``"{path}, byte 1018: {message}"``; with neither, ``"{path}: {message}"``. The
+    parts stay available as ``path``, ``line``, ``at`` and ``detail``. The one-argument form
+    ``FileFormatError("complete message")`` is kept for old callers.
+    """
+
+    def __init__(self, path: object, line: int | None = None, message: str | None = None, *,
+                 at: str | None = None) -> None:
+        if message is None and line is None and at is None:  # legacy: a complete message
+            self.path, self.detail = None, str(path)
+        else:
+            self.path, self.detail = str(path), "" if message is None else str(message)
+        self.line, self.at = line, at
+        super().__init__(str(self))
+
+    def __str__(self) -> str:
+        if self.path is None:
+            return self.detail
+        where = f", line {self.line}" if self.line is not None else f", {self.at}" if self.at else ""
+        return f"{self.path}{where}: {self.detail}"
+
+    def __reduce__(self):  # picklable across processes (the C3D reader's isolated child)
+        if self.path is None:
+            return (type(self), (self.detail,))
+        return (_rebuild_file_error, (type(self), self.path, self.line, self.detail, self.at))
+
+
+def _rebuild_file_error(cls, path, line, message, at):
+    return cls(path, line, message, at=at)
+
+
+class OsimFormatError(FileFormatError):
+    """An ``.osim`` model (or marker-set XML) the importer cannot read; names file, element, line."""
+
+
 def require_extra(module: str, extra: str):
     """Import ``module`` or raise :class:`MissingExtraError` naming ``pip install mocap_graph[extra]``."""
     import importlib

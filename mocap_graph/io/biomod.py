@@ -25,6 +25,7 @@ from scipy.spatial.transform import Rotation
 
 from ..errors import ModelError
 from ..model import Category, JointType, KinematicModel, SensorType
+from ._atomic import atomic_write
 
 __all__ = ["BiomodExport", "write_biomod"]
 
@@ -41,16 +42,38 @@ class BiomodExport:
 
 
 def _fmt(v: float) -> str:
-    return repr(float(v))
+    v = float(v)
+    # The inputs are checked in write_biomod; this catches a product of finite constants that
+    # overflowed, so a bioMod never holds "nan" or "inf".
+    if not np.isfinite(v):
+        raise ModelError(f"a bioMod value is {v!r}: the model's constants overflow when composed")
+    return repr(v)
 
 
 def write_biomod(model: KinematicModel, x, path: str | Path | None = None) -> BiomodExport:
     """bioMod text of ``model`` with constants at their values in ``x`` (nX,); written to ``path``
-    if given. Raises :class:`ModelError` naming the segment biorbd cannot represent."""
+    if given, atomically (a temporary file in the same folder, then a rename: a failed write
+    leaves any existing file untouched).
+
+    Raises :class:`ModelError` naming the segment biorbd cannot represent, or the segment (or
+    marker) and state entry whose written value in ``x`` is NaN or infinite: such a value would
+    be written as ``nan``/``inf`` and silently break the model. Time-varying entries are not
+    written, so they may be anything.
+    """
     x = np.asarray(x, float).ravel()
     if x.size != model.nX:
         raise ModelError(f"x has {x.size} entries, the model has nX = {model.nX}")
     n = model.n_segments
+    for k in range(1, n):
+        if model.category[k] == Category.TIME_VARYING:
+            continue
+        s, m = int(model.x_start[k]), int(model.x_size[k])
+        bad = [i for i in range(s, s + m) if not np.isfinite(x[i])]
+        if bad:
+            what = "marker" if model.sensor[k] == SensorType.POSITION else "segment"
+            raise ModelError(f"{what} {model.names[k]!r} (segment {k}): its constant value(s) "
+                             f"{[model.state_names[i] for i in bad]} = {x[bad].tolist()} are not finite; "
+                             f"a bioMod file needs finite numbers")
     children: list[list[int]] = [[] for _ in range(n)]
     for k in range(1, n):
         children[model.parent[k]].append(k)
@@ -168,6 +191,6 @@ def write_biomod(model: KinematicModel, x, path: str | Path | None = None) -> Bi
         marker_names.append(model.names[k])
     text = "\n".join(lines)
     if path is not None:
-        Path(path).write_text(text)
+        atomic_write(Path(path), text)
     return BiomodExport(text, np.asarray(q_idx, dtype=int), tuple(marker_names),
                         tuple(g["name"] for g in groups))

@@ -9,6 +9,15 @@ Layout::
     time  <name 1>  <name 2> ... (tab- or space-separated labels)
     t     v1        v2      ...
 
+The header keys ``nRows`` and ``nColumns`` (when present) are checked against what follows:
+a mismatch is a :class:`~mocap_graph.errors.MocapGraphWarning` (the rows are usable; as for a
+TRC's ``NumFrames``); a non-integer value, an ``inDegrees`` other than yes/no/true/false, a
+label given twice, a row with the wrong number of fields, a cell that is not a finite number
+(``inf``, ``1e400``; a blank or ``NaN`` cell is missing: NaN), a time that does not increase
+and a last row cut off without a line end are :class:`~mocap_graph.errors.FileFormatError`
+naming the file and line. Labels and cells are tab-separated (empty fields are missing) or,
+without tabs, blank-separated. The text is UTF-8, or latin-1 with a warning.
+
 ``inDegrees=yes`` means the *rotational* coordinates are in degrees; translations are always in
 metres. The reader does not convert anything: :class:`Coordinates` keeps the flag, and the
 OpenSim importer's mapping converts with it (it knows which coordinates are rotational).
@@ -21,7 +30,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .trc import FileFormatError
+import warnings
+
+from ..errors import FileFormatError, MocapGraphWarning
+from ._text import check_last_row, number, read_lines
 
 __all__ = ["Coordinates", "read_mot"]
 
@@ -44,56 +56,82 @@ class Coordinates:
             raise KeyError(f"no column {name!r}; columns are {list(self.names)}") from None
 
 
+_YES, _NO = ("yes", "true", "1"), ("no", "false", "0")
+
+
+def _split(text: str) -> list[str]:
+    return [f.strip() for f in text.split("\t")] if "\t" in text else text.split()
+
+
 def read_mot(path: str | Path) -> Coordinates:
-    """Read a ``.mot`` / ``.sto`` file; errors name the file, line, expected and actual."""
+    """Read a ``.mot`` / ``.sto`` file (see the module docstring); errors name the file, line,
+    expected and actual value."""
     path = Path(path)
-    with open(path, "r", encoding="utf-8", errors="replace") as fh:
-        lines = fh.read().splitlines()
+    lines, ends_nl = read_lines(path, "OpenSim .mot/.sto file")
     try:
         end = next(i for i, t in enumerate(lines) if t.strip().lower() == "endheader")
     except StopIteration:
-        raise FileFormatError(f"{path}: no 'endheader' line; is this an OpenSim .mot/.sto file?") from None
+        raise FileFormatError(path, None, "no 'endheader' line; is this an OpenSim .mot/.sto file?") from None
     header: dict[str, str] = {}
-    for t in lines[:end]:
+    header_line: dict[str, int] = {}
+    for i, t in enumerate(lines[:end]):
         if "=" in t:
             k, v = t.split("=", 1)
             header[k.strip()] = v.strip()
-    in_degrees = header.get("inDegrees", "no").lower() in ("yes", "true", "1")
+            header_line[k.strip()] = i + 1
+    flag = header.get("inDegrees", "no").lower()
+    if flag not in _YES + _NO:
+        raise FileFormatError(path, header_line["inDegrees"], f"inDegrees must be yes or no, got {flag!r}")
+    in_degrees = flag in _YES
+    counts: dict[str, int] = {}
+    for key in ("nRows", "nColumns"):
+        if key in header:
+            try:
+                counts[key] = int(header[key])
+            except ValueError:
+                raise FileFormatError(path, header_line[key], f"{key} must be an integer, got {header[key]!r}") from None
     li = end + 1
     while li < len(lines) and not lines[li].strip():
         li += 1
     if li >= len(lines):
-        raise FileFormatError(f"{path}: no column labels after 'endheader' (line {end + 1})")
-    sep = "\t" if "\t" in lines[li] else None
-    names = [n.strip() for n in lines[li].split(sep) if n.strip()]
+        raise FileFormatError(path, end + 1, "no column labels after 'endheader'")
+    names = [n for n in _split(lines[li].strip()) if n]
     if not names or names[0].lower() != "time":
-        raise FileFormatError(f"{path}, line {li + 1}: the first column label must be 'time', got {names[:1]}")
+        raise FileFormatError(path, li + 1, f"the first column label must be 'time', got {names[:1]}")
+    seen: dict[str, int] = {}
+    for j, n in enumerate(names):
+        if n in seen:
+            raise FileFormatError(path, li + 1, f"column label {n!r} is given twice (columns {seen[n] + 1} and {j + 1})")
+        seen[n] = j
     rows = []
+    data_lines: list[int] = []
     for ln in range(li + 1, len(lines)):
         t = lines[ln].strip()
         if not t:
             continue
-        fields = t.split(sep) if sep else t.split()
-        fields = [f for f in fields if f.strip() != ""] if sep is None else [f.strip() for f in fields]
+        fields = _split(t)
         if len(fields) != len(names):
-            raise FileFormatError(f"{path}, line {ln + 1}: {len(fields)} fields, expected {len(names)} "
+            raise FileFormatError(path, ln + 1, f"{len(fields)} fields, expected {len(names)} "
                                   f"(one per label on line {li + 1})")
-        try:
-            rows.append([float(f) if f else np.nan for f in fields])
-        except ValueError:
-            bad = next(f for f in fields if not _is_float(f))
-            raise FileFormatError(f"{path}, line {ln + 1}: {bad!r} is not a number") from None
+        rows.append([number(f, path, ln + 1, f"column {j + 1} ({names[j]})") for j, f in enumerate(fields)])
+        data_lines.append(ln)
     if not rows:
-        raise FileFormatError(f"{path}: no data rows after the labels (line {li + 1})")
+        raise FileFormatError(path, li + 1, "no data rows after the labels")
+    check_last_row(path, lines, ends_nl, data_lines, _split)
     data = np.asarray(rows, float)
-    if "nRows" in header and header["nRows"].isdigit() and int(header["nRows"]) != len(rows):
-        raise FileFormatError(f"{path}: header says nRows={header['nRows']} but {len(rows)} data rows follow")
-    return Coordinates(tuple(names[1:]), data[:, 0], data[:, 1:], in_degrees, header)
-
-
-def _is_float(s: str) -> bool:
-    try:
-        float(s)
-        return True
-    except ValueError:
-        return s == ""
+    time = data[:, 0]
+    if np.any(np.isnan(time)):
+        k_nan = int(np.flatnonzero(np.isnan(time))[0])
+        raise FileFormatError(path, data_lines[k_nan] + 1, "the time (column 1) is missing")
+    bad = np.flatnonzero(np.diff(time) <= 0)
+    if bad.size:
+        i = int(bad[0])
+        raise FileFormatError(path, data_lines[i + 1] + 1, f"time {time[i + 1]:g} does not increase (line "
+                              f"{data_lines[i] + 1} has {time[i]:g}); a duplicated or misplaced row?")
+    if "nRows" in counts and counts["nRows"] != len(rows):
+        warnings.warn(f"{path}, line {header_line['nRows']}: nRows is {counts['nRows']} but {len(rows)} data "
+                      f"rows were read; using the {len(rows)} rows", MocapGraphWarning, stacklevel=2)
+    if "nColumns" in counts and counts["nColumns"] != len(names):
+        warnings.warn(f"{path}, line {header_line['nColumns']}: nColumns is {counts['nColumns']} but "
+                      f"{len(names)} columns are labelled", MocapGraphWarning, stacklevel=2)
+    return Coordinates(tuple(names[1:]), time, data[:, 1:], in_degrees, header)

@@ -39,7 +39,10 @@ Constraints (e.g. CoordinateCouplerConstraint) are ignored and reported in the n
 
 from __future__ import annotations
 
+import math
+import re
 import xml.etree.ElementTree as ET
+from xml.parsers import expat
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -48,7 +51,7 @@ import numpy as np
 from scipy.interpolate import CubicSpline
 from scipy.spatial.transform import Rotation
 
-from ..errors import DataShapeError, MocapGraphError, ModelError
+from ..errors import DataNotFoundError, DataShapeError, FileFormatError, ModelError, OsimFormatError
 from ..model import KinematicModel, Segment
 
 __all__ = ["CoordinateMapping", "OsimFormatError", "OsimImport", "import_osim"]
@@ -57,8 +60,96 @@ _LENGTH = {"m": 1.0, "cm": 100.0, "mm": 1000.0}
 _EPS = 1e-12
 
 
-class OsimFormatError(MocapGraphError, ValueError):
-    """The .osim file has a structure the importer does not understand; names file and element."""
+class _Src:
+    """The file being imported and the line of each parsed element, so errors can name both
+    (``str(src)`` is the path)."""
+
+    def __init__(self, path: Path, lines: dict) -> None:
+        self.path, self.lines = path, lines
+
+    def __str__(self) -> str:
+        return str(self.path)
+
+    @property
+    def name(self) -> str:
+        return self.path.name
+
+    def line(self, el: ET.Element | None) -> int | None:
+        return None if el is None else self.lines.get(el)
+
+    def error(self, el: ET.Element | None, message: str) -> OsimFormatError:
+        return OsimFormatError(self.path, self.line(el), message)
+
+
+def _parse_xml(path: Path, what: str) -> tuple[ET.Element, dict]:
+    """Parse ``path`` with expat, recording each element's line; errors name file and line."""
+    if not path.exists():
+        raise DataNotFoundError(f"{what} {path} does not exist")
+    if not path.is_file():
+        raise FileFormatError(path, None, f"is {'a directory' if path.is_dir() else 'not a regular file'}, "
+                              f"not an {what}")
+    tb = ET.TreeBuilder()
+    lines: dict = {}
+    parser = expat.ParserCreate()
+
+    def start(tag: str, attrs: dict) -> None:
+        lines[tb.start(tag, attrs)] = parser.CurrentLineNumber
+
+    parser.StartElementHandler = start
+    parser.EndElementHandler = tb.end
+    parser.CharacterDataHandler = tb.data
+    parser.buffer_text = True
+    try:
+        with open(path, "rb") as fh:
+            parser.ParseFile(fh)
+        root = tb.close()
+    except expat.ExpatError as exc:
+        raise OsimFormatError(path, exc.lineno, f"not valid XML ({expat.ErrorString(exc.code)}, "
+                              f"column {exc.offset + 1})") from None
+    except AssertionError:  # TreeBuilder: no root element
+        raise OsimFormatError(path, None, "not valid XML (no element)") from None
+    return root, lines
+
+
+def _version(text: str | None, src: _Src, el: ET.Element) -> int:
+    """The document ``Version`` as OpenSim's integer (``"40000"``, ``"30000"``; ``"4.0"`` ->
+    40000, ``"4.0.1"`` -> 40001, ``"3.3"`` -> 30300). Absent: 40000."""
+    if text is None:
+        return 40000
+    t = text.strip()
+    if re.fullmatch(r"\d{1,6}", t):
+        return int(t)
+    m = re.fullmatch(r"(\d{1,2})\.(\d{1,2})(?:\.(\d{1,2}))?", t)
+    if m:
+        return 10000 * int(m[1]) + 100 * int(m[2]) + int(m[3] or 0)
+    raise src.error(el, f"<{el.tag} Version={text!r}>: the Version attribute must be an integer like "
+                        f"40000 or a release like 4.0")
+
+
+def _floats(s: str | None, where: str, src: _Src, el: ET.Element | None) -> np.ndarray:
+    """The blank-separated finite numbers of ``s``; errors name the element and its line."""
+    toks = (s or "").split()
+    out = np.empty(len(toks))
+    for i, t in enumerate(toks):
+        try:
+            v = float(t)
+        except ValueError:
+            raise src.error(el, f"{where}: {t[:40]!r} is not a number (in {s!r})"[:300]) from None
+        if not math.isfinite(v):
+            raise src.error(el, f"{where}: {t[:40]!r} is not a finite number (in {s!r})"[:300])
+        out[i] = v
+    return out
+
+
+def _number(el: ET.Element | None, tag: str, default: float, where: str, src: _Src) -> float:
+    """The single finite number in ``<tag>`` under ``el`` (``default`` if absent or empty)."""
+    c = None if el is None else el.find(tag)
+    if c is None or c.text is None or not c.text.strip():
+        return default
+    v = _floats(c.text, f"{where} <{tag}>", src, c)
+    if v.size != 1:
+        raise src.error(c, f"{where} <{tag}>: expected one number, got {c.text.strip()[:60]!r}")
+    return float(v[0])
 
 
 @dataclass(frozen=True)
@@ -165,14 +256,18 @@ def _socket(el: ET.Element, name: str) -> str | None:
     return v if v is not None else _text(el, f"socket_{name}_connectee_name")
 
 
-def _vec(s: str | None, n: int, where: str, path: Path) -> np.ndarray:
-    try:
-        v = np.array([float(t) for t in (s or "").split()], float)
-    except ValueError:
-        raise OsimFormatError(f"{path}: {where}: expected {n} numbers, got {s!r}") from None
+def _vec(s: str | None, n: int, where: str, path: _Src, el: ET.Element | None = None) -> np.ndarray:
+    """``n`` finite numbers from ``s`` (the text of ``el``, whose line the errors name)."""
+    v = _floats(s, where, path, el)
     if v.size != n:
-        raise OsimFormatError(f"{path}: {where}: expected {n} numbers, got {v.size} ({s!r})")
+        raise path.error(el, f"{where}: expected {n} numbers, got {v.size} ({s!r})"[:300])
     return v
+
+
+def _vec_of(el: ET.Element, tag: str, n: int, where: str, path: _Src, default: str | None = None) -> np.ndarray:
+    """``n`` numbers from the text of ``<tag>`` under ``el``."""
+    c = el.find(tag)
+    return _vec(_text(el, tag, default), n, where, path, c if c is not None else el)
 
 
 def _rot_xyz(o: np.ndarray) -> np.ndarray:
@@ -266,15 +361,15 @@ def _natural_spline(x: np.ndarray, y: np.ndarray) -> Callable[[float], float]:
     return lambda q: float(cs(q))
 
 
-def _parse_function(el: ET.Element, where: str, path: Path) -> _Func:
+def _parse_function(el: ET.Element, where: str, path: _Src) -> _Func:
     tag = el.tag
     if tag == "Constant":
-        return _Func("constant", b=float(_text(el, "value", "0") or 0.0))
+        return _Func("constant", b=_number(el, "value", 0.0, f"{where} Constant", path))
     if tag == "LinearFunction":
-        c = _vec(_text(el, "coefficients"), 2, f"{where} LinearFunction coefficients", path)
+        c = _vec_of(el, "coefficients", 2, f"{where} LinearFunction coefficients", path)
         return _Func("linear", c[0], c[1])
     if tag == "PolynomialFunction":
-        c = np.array([float(t) for t in (_text(el, "coefficients") or "0").split()])
+        c = _floats(_text(el, "coefficients") or "0", f"{where} PolynomialFunction coefficients", path, el)
         c = np.trim_zeros(c, "f") if np.any(c) else np.zeros(1)
         if c.size <= 1:
             return _Func("constant", b=float(c[-1]) if c.size else 0.0)
@@ -282,11 +377,13 @@ def _parse_function(el: ET.Element, where: str, path: Path) -> _Func:
             return _Func("linear", c[0], c[1])
         return _Func("nonlinear", f=lambda q: float(np.polyval(c, q)))
     if tag in ("SimmSpline", "NaturalCubicSpline", "GCVSpline", "PiecewiseLinearFunction"):
-        x = np.array([float(t) for t in (_text(el, "x") or "").split()])
-        y = np.array([float(t) for t in (_text(el, "y") or "").split()])
+        x = _floats(_text(el, "x") or "", f"{where} {tag} x", path, el)
+        y = _floats(_text(el, "y") or "", f"{where} {tag} y", path, el)
         if x.size == 0 or x.size != y.size:
-            raise OsimFormatError(f"{path}: {where} {tag}: x and y must be non-empty and of equal length "
-                                  f"(got {x.size} and {y.size})")
+            raise path.error(el, f"{where} {tag}: x and y must be non-empty and of equal length "
+                                 f"(got {x.size} and {y.size})")
+        if x.size > 1 and np.any(np.diff(x) <= 0):
+            raise path.error(el, f"{where} {tag}: x must increase, got {x.tolist()}"[:300])
         if tag == "PiecewiseLinearFunction":
             return _Func("nonlinear", f=lambda q: float(np.interp(q, x, y)))
         if tag == "SimmSpline":
@@ -298,13 +395,13 @@ def _parse_function(el: ET.Element, where: str, path: Path) -> _Func:
         inner_el = list(inner)[0] if inner is not None and len(inner) else None
         if inner_el is None:
             raise OsimFormatError(f"{path}: {where} MultiplierFunction has no inner <function>")
-        return _parse_function(inner_el, where, path).scaled(float(_text(el, "scale", "1") or 1.0))
+        return _parse_function(inner_el, where, path).scaled(_number(el, "scale", 1.0, f"{where} MultiplierFunction", path))
     raise OsimFormatError(f"{path}: {where}: transform function {tag!r} is not supported "
                           f"(supported: Constant, LinearFunction, PolynomialFunction, SimmSpline, "
                           f"NaturalCubicSpline, GCVSpline, PiecewiseLinearFunction, MultiplierFunction)")
 
 
-def _axis_function(ta: ET.Element, where: str, path: Path) -> _Func:
+def _axis_function(ta: ET.Element, where: str, path: _Src) -> _Func:
     children = [c for c in ta if c.tag not in ("coordinates", "axis") and isinstance(c.tag, str)]
     if not children:
         return _Func("constant", b=0.0)
@@ -361,17 +458,12 @@ def import_osim(path: str | Path, *, length_unit: str = "m", markers: Sequence[s
         raise ModelError(f"length_unit must be one of {sorted(_LENGTH)}, got {length_unit!r}")
     L = _LENGTH[length_unit]
     fix_at = dict(fix_at or {})
-    try:
-        root = ET.parse(path).getroot()
-    except ET.ParseError as exc:
-        raise OsimFormatError(f"{path}: not valid XML ({exc})") from None
-    except FileNotFoundError:
-        from ..errors import DataNotFoundError
-        raise DataNotFoundError(f"OpenSim model {path} does not exist") from None
+    root, line_of = _parse_xml(path, "OpenSim model")
+    src = _Src(path, line_of)
     model_el = root.find("Model")
     if model_el is None:
-        raise OsimFormatError(f"{path}: no <Model> element under <{root.tag}>")
-    version = int(root.get("Version", "40000"))
+        raise OsimFormatError(path, None, f"no <Model> element under <{root.tag}>")
+    version = _version(root.get("Version"), src, root)
     if model_el.find("JointSet") is None:
         raise OsimFormatError(f"{path}: no <JointSet> (document Version {version}); only the OpenSim 4.x "
                               f"format is supported: open and re-save the model with OpenSim 4 to convert it")
@@ -406,8 +498,8 @@ def import_osim(path: str | Path, *, length_unit: str = "m", markers: Sequence[s
             if par is None:
                 raise OsimFormatError(f"{path}: {where}: offset frame {name!r} has no <socket_parent>")
             b, R0, t0 = resolve(par, {k: v for k, v in jframes.items() if k != name}, where)
-            t = _vec(_text(fr, "translation", "0 0 0"), 3, f"{where} frame {name} translation", path)
-            o = _vec(_text(fr, "orientation", "0 0 0"), 3, f"{where} frame {name} orientation", path)
+            t = _vec_of(fr, "translation", 3, f"{where} frame {name} translation", src, "0 0 0")
+            o = _vec_of(fr, "orientation", 3, f"{where} frame {name} orientation", src, "0 0 0")
             return b, R0 @ _rot_xyz(o), t0 + R0 @ t
         raise OsimFormatError(f"{path}: {where}: cannot resolve frame {ref!r} (not /ground, /bodyset/<body> "
                               f"or one of the joint's frames {sorted(jframes)})")
@@ -418,7 +510,11 @@ def import_osim(path: str | Path, *, length_unit: str = "m", markers: Sequence[s
     for j in joints:
         for c in j.iterfind("./coordinates/Coordinate"):
             n = str(c.get("name"))
-            coord_info[n] = dict(joint=j.get("name"), default=float(_text(c, "default_value", "0") or 0.0),
+            if n in coord_info:
+                raise src.error(c, f"coordinate {n!r} is defined twice (joints {coord_info[n]['joint']!r} "
+                                   f"and {j.get('name')!r})")
+            coord_info[n] = dict(joint=j.get("name"),
+                                 default=_number(c, "default_value", 0.0, f"coordinate {n!r}", src),
                                  locked=((_text(c, "locked", "false") or "").lower() == "true"), rotational=None)
             coord_order.append(n)
     for n in fix_at:
@@ -458,13 +554,13 @@ def import_osim(path: str | Path, *, length_unit: str = "m", markers: Sequence[s
             trans: list = []
             for ta in st.iterfind("TransformAxis"):
                 nm = ta.get("name", "")
-                a = _vec(_text(ta, "axis"), 3, f"{where} {nm} axis", path)
+                a = _vec_of(ta, "axis", 3, f"{where} {nm} axis", src)
                 na = np.linalg.norm(a)
                 cnames = (_text(ta, "coordinates") or "").split()
                 if len(cnames) > 1:
                     raise OsimFormatError(f"{path}: {where} {nm}: functions of {len(cnames)} coordinates "
                                           f"({cnames}) are not supported")
-                f = _axis_function(ta, f"{where} {nm}", path)
+                f = _axis_function(ta, f"{where} {nm}", src)
                 cn = cnames[0] if cnames else None
                 if cn is not None and cn not in coord_info:
                     raise OsimFormatError(f"{path}: {where} {nm}: coordinate {cn!r} is not defined")
@@ -477,6 +573,9 @@ def import_osim(path: str | Path, *, length_unit: str = "m", markers: Sequence[s
                 item = (a / na, f, cn)
                 (rots if nm.startswith("rotation") else trans).append(item)
             return rots, trans
+        need = {"PinJoint": 1, "SliderJoint": 1, "UniversalJoint": 2, "GimbalJoint": 3}.get(str(tag), 0)
+        if len(coords) < need:
+            raise src.error(j, f"{where}: a {tag} needs {need} coordinate(s), it has {len(coords)}")
         if tag == "PinJoint":
             return [(ez, lin, coords[0])], []
         if tag == "SliderJoint":
@@ -631,22 +730,35 @@ def import_osim(path: str | Path, *, length_unit: str = "m", markers: Sequence[s
 
     # -- markers
     mk_el = model_el.find("./MarkerSet/objects")
+    msrc = src
     if marker_set is not None:
-        ms_root = ET.parse(marker_set).getroot()
+        ms_path = Path(marker_set)
+        ms_root, ms_lines = _parse_xml(ms_path, "OpenSim marker set")
+        msrc = _Src(ms_path, ms_lines)
         mk_el = ms_root.find(".//MarkerSet/objects")
+        if mk_el is None and ms_root.tag == "MarkerSet":
+            mk_el = ms_root.find("objects")
         if mk_el is None:
-            raise OsimFormatError(f"{marker_set}: no <MarkerSet><objects> element")
+            raise OsimFormatError(ms_path, None, "no <MarkerSet><objects> element")
     all_markers: dict[str, tuple[str, np.ndarray, np.ndarray]] = {}
+    marker_el: dict[str, ET.Element] = {}
     for m in (mk_el if mk_el is not None else []):
         if m.tag != "Marker":
             continue
         mname = str(m.get("name"))
         where = f"marker {mname!r}"
+        if mname in marker_el:
+            raise msrc.error(m, f"marker {mname!r} is defined twice (lines {msrc.line(marker_el[mname])} and "
+                                f"{msrc.line(m)}); marker names must be unique")
+        marker_el[mname] = m
         pref = _socket(m, "parent_frame") or _text(m, "body")
         if pref is None:
-            raise OsimFormatError(f"{path}: {where}: no <socket_parent_frame>")
-        b, R0, t0 = resolve(pref, {}, where)
-        loc = _vec(_text(m, "location"), 3, f"{where} location", path)
+            raise msrc.error(m, f"{where}: no <socket_parent_frame>")
+        try:
+            b, R0, t0 = resolve(pref, {}, where)
+        except OsimFormatError as exc:
+            raise msrc.error(m, exc.detail if exc.path is not None else str(exc)) from None
+        loc = _vec_of(m, "location", 3, f"{where} location", msrc)
         all_markers[mname] = (b, R0, t0 + R0 @ loc)
     if markers is None:
         markers = list(all_markers)

@@ -9,26 +9,45 @@ Layout of a TRC file (OpenSim's "PathFileType 4")::
     line 5   (empty) (empty) X1 Y1 Z1 X2 Y2 Z2 ...
     line 6+  frame number, time, x y z per marker (an empty field is a gap -> NaN)
 
-Rows may stop early (trailing markers missing): the missing values are NaN as well.
+What the reader accepts (what OpenSim's own TRC reader accepts, and a little more):
+
+- fields separated by tabs, repeated tabs or spaces in the header lines (lines 2-4; a label
+  line with tabs is split on tabs, so a label may contain a space; otherwise on blanks);
+  blank trailing fields anywhere;
+- data rows split on tabs (an empty field between two tabs is a gap) or, in a file without
+  tabs, on blanks; a row may stop early (trailing markers missing): those values are NaN;
+- gaps: an empty field, ``NaN``, or a marker whose three coordinates are all exactly 0 (the
+  convention of Vicon/Motion Analysis exporters for "not seen"): the whole marker is NaN in
+  that frame; a marker with some components missing is missing as a whole;
+- UTF-8 text, or latin-1 (with a :class:`~mocap_graph.errors.MocapGraphWarning`).
+
+What it rejects, with a :class:`~mocap_graph.errors.FileFormatError` naming the file and
+line (and column): a header without ``DataRate``/``NumMarkers``/``Units``, fewer or more labels
+than ``NumMarkers``, a label given twice, a field that is not a number (``inf`` and numbers
+that overflow, ``1e400``, included), a row with too many fields, a time that does not
+increase, a last row cut off without a line end. A ``NumFrames`` that differs from the rows
+read is a :class:`~mocap_graph.errors.MocapGraphWarning` (the rows are usable; the header may
+be stale or the file cut at a row boundary).
+
 ``Y`` is ``(T, 3 * n_markers)``, marker-major ``[x1 y1 z1 x2 y2 z2 ...]``: the measurement
 layout of a model whose position sensors are these markers in this order.
 """
 
 from __future__ import annotations
 
+import re
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from ..errors import DataShapeError, MocapGraphError
+import warnings
+
+from ..errors import DataShapeError, FileFormatError, MocapGraphWarning
+from ._text import check_last_row, number, read_lines
 
 __all__ = ["FileFormatError", "MarkerData", "read_trc"]
-
-
-class FileFormatError(MocapGraphError, ValueError):
-    """A data file does not follow its format; the message names the file, line and field."""
 
 
 _UNIT_TO_METRES = {"m": 1.0, "cm": 0.01, "mm": 0.001}
@@ -85,75 +104,107 @@ class MarkerData:
         return MarkerData(self.labels, self.Y * f, self.rate, units, self.time)
 
 
-def _float(field: str, path: Path, line: int, what: str) -> float:
-    field = field.strip()
-    if field == "" or field.lower() == "nan":
-        return np.nan
-    try:
-        return float(field)
-    except ValueError:
-        raise FileFormatError(f"{path}, line {line}: {what} must be a number, got {field!r}") from None
+_BLANKS = re.compile(r"[ \t]+")
+
+
+def _header_fields(text: str) -> list[str]:
+    """Header keys or values: tabs, repeated tabs and spaces all separate; blanks dropped."""
+    return [f for f in _BLANKS.split(text.strip()) if f]
+
+
+def _row_fields(text: str) -> list[str]:
+    """A data row: tab-separated (empty fields are gaps), or blank-separated without tabs."""
+    return text.split("\t") if "\t" in text else text.split()
 
 
 def read_trc(path: str | Path) -> MarkerData:
-    """Read a TRC file. Gaps (empty fields, or rows that end early) become NaN.
+    """Read a TRC file (see the module docstring for what is accepted and rejected).
 
-    Errors name the file and line: a header without ``DataRate``/``NumMarkers``/``Units``,
-    fewer labels than ``NumMarkers``, a non-numeric field, a row with too many fields.
+    Returns :class:`MarkerData`: labels, ``Y`` (T, 3M) with NaN for gaps, rate (Hz), units,
+    time (T,) in seconds (from the Time column; from ``DataRate`` if that column is empty).
     """
     path = Path(path)
-    with open(path, "r", encoding="utf-8", errors="replace") as fh:
-        lines = fh.read().splitlines()
-    if len(lines) < 5 or not lines[0].startswith("PathFileType"):
+    lines, ends_nl = read_lines(path, "TRC file")
+    if len(lines) < 5 or not lines[0].lstrip().startswith("PathFileType"):
         first = lines[0][:40] if lines else "(empty file)"
-        raise FileFormatError(f"{path}, line 1: a TRC file starts with 'PathFileType', got {first!r}")
-    keys = lines[1].split("\t")
-    vals = lines[2].split("\t")
-    header = {k.strip(): v.strip() for k, v in zip(keys, vals)}
+        raise FileFormatError(path, 1, f"a TRC file starts with 'PathFileType' and has 5 header lines, "
+                              f"got {first!r} and {len(lines)} lines")
+    keys, vals = _header_fields(lines[1]), _header_fields(lines[2])
+    header = dict(zip(keys, vals))
     for need in ("DataRate", "NumMarkers", "Units"):
         if need not in header:
-            raise FileFormatError(f"{path}, line 2: header key {need!r} is missing (keys: {[k.strip() for k in keys]})")
-    rate = _float(header["DataRate"], path, 3, "DataRate")
-    if not np.isfinite(rate) or rate <= 0:
-        raise FileFormatError(f"{path}, line 3: DataRate must be a positive number, got {header['DataRate']!r}")
+            why = "is missing" if need not in keys else "has no value on line 3"
+            raise FileFormatError(path, 2, f"header key {need!r} {why} (keys: {keys}, values: {vals})")
+    rate = number(header["DataRate"], path, 3, "DataRate")
+    if not rate > 0:
+        raise FileFormatError(path, 3, f"DataRate must be a positive number, got {header['DataRate']!r}")
     try:
         n_markers = int(header["NumMarkers"])
     except ValueError:
-        raise FileFormatError(f"{path}, line 3: NumMarkers must be an integer, got {header['NumMarkers']!r}") from None
+        raise FileFormatError(path, 3, f"NumMarkers must be an integer, got {header['NumMarkers']!r}") from None
+    if n_markers < 1:
+        raise FileFormatError(path, 3, f"NumMarkers must be at least 1, got {n_markers}")
+    n_frames_hdr: int | None = None
+    if "NumFrames" in header:
+        try:
+            n_frames_hdr = int(header["NumFrames"])
+        except ValueError:
+            raise FileFormatError(path, 3, f"NumFrames must be an integer, got {header['NumFrames']!r}") from None
     units = header["Units"]
-    label_fields = lines[3].split("\t")
-    if len(label_fields) < 2 or label_fields[0].strip() != "Frame#":
-        raise FileFormatError(f"{path}, line 4: expected 'Frame#<tab>Time<tab>labels...', got {lines[3][:40]!r}")
-    labels = tuple(f.strip() for f in label_fields[2:] if f.strip())
+    label_fields = ([f.strip() for f in lines[3].split("\t")] if "\t" in lines[3] else lines[3].split())
+    if len(label_fields) < 2 or label_fields[0] != "Frame#":
+        raise FileFormatError(path, 4, f"expected 'Frame#', 'Time', then the labels, got {lines[3][:40]!r}")
+    labels = tuple(f for f in label_fields[2:] if f)
     if len(labels) != n_markers:
-        raise FileFormatError(f"{path}, line 4: NumMarkers is {n_markers} (line 3) but {len(labels)} labels are given")
+        raise FileFormatError(path, 4, f"NumMarkers is {n_markers} (line 3) but {len(labels)} labels are given")
+    seen: dict[str, int] = {}
+    for i, lab in enumerate(labels):
+        if lab in seen:
+            raise FileFormatError(path, 4, f"label {lab!r} is given twice (markers {seen[lab] + 1} and {i + 1})")
+        seen[lab] = i
     ncol = 3 * n_markers
     rows: list[np.ndarray] = []
     times: list[float] = []
+    data_lines: list[int] = []
     for ln in range(5, len(lines)):  # 0-based index 5 = line 6
         text = lines[ln]
         if not text.strip():
             continue
-        fields = text.split("\t")
+        fields = _row_fields(text)
         data = fields[2:]
         # Trailing empty fields (a tab at the end of the line) are not values.
         while len(data) > ncol and data[-1].strip() == "":
             data.pop()
         if len(data) > ncol:
-            raise FileFormatError(f"{path}, line {ln + 1}: {len(data)} coordinate fields, expected at most "
+            raise FileFormatError(path, ln + 1, f"{len(data)} coordinate fields, expected at most "
                                   f"{ncol} ({n_markers} markers x 3)")
         row = np.full(ncol, np.nan)
         for j, f in enumerate(data):
-            row[j] = _float(f, path, ln + 1, f"field {j + 3} ({labels[j // 3]} {'XYZ'[j % 3]})")
-        times.append(_float(fields[1], path, ln + 1, "Time") if len(fields) > 1 else np.nan)
+            row[j] = number(f, path, ln + 1, f"field {j + 3} ({labels[j // 3]} {'XYZ'[j % 3]})")
+        times.append(number(fields[1], path, ln + 1, "field 2 (Time)") if len(fields) > 1 else np.nan)
         rows.append(row)
+        data_lines.append(ln)
     if not rows:
-        raise FileFormatError(f"{path}: no data rows after the header (line 6 onwards)")
+        raise FileFormatError(path, None, "no data rows after the header (line 6 onwards)")
+    check_last_row(path, lines, ends_nl, data_lines, _row_fields)
     Y = np.vstack(rows)
-    # A marker with a missing component is missing as a whole (DESIGN §3: first value NaN).
+    # A marker with a missing component is missing as a whole; all three exactly 0 is "not seen".
     P = Y.reshape(len(rows), n_markers, 3)
-    P[np.any(np.isnan(P), axis=2)] = np.nan
+    P[np.any(np.isnan(P), axis=2) | np.all(P == 0.0, axis=2)] = np.nan
     time = np.asarray(times)
-    if np.any(np.isnan(time)):
+    if np.all(np.isnan(time)):
         time = np.arange(len(rows)) / rate
+    else:
+        k = int(np.flatnonzero(np.isnan(time))[0]) if np.any(np.isnan(time)) else -1
+        if k >= 0:
+            raise FileFormatError(path, data_lines[k] + 1, "field 2 (Time) is empty; give every row a time "
+                                  "or none (then time comes from DataRate)")
+        bad = np.flatnonzero(np.diff(time) <= 0)
+        if bad.size:
+            i = int(bad[0])
+            raise FileFormatError(path, data_lines[i + 1] + 1, f"time {time[i + 1]:g} does not increase "
+                                  f"(line {data_lines[i] + 1} has {time[i]:g}); a duplicated or misplaced row?")
+    if n_frames_hdr is not None and n_frames_hdr != len(rows):
+        warnings.warn(f"{path}, line 3: NumFrames is {n_frames_hdr} but {len(rows)} data rows were read; "
+                      f"using the {len(rows)} rows", MocapGraphWarning, stacklevel=2)
     return MarkerData(labels, P.reshape(len(rows), ncol), float(rate), units, time)
