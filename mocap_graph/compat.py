@@ -174,7 +174,8 @@ def make_map(model: KinematicModel, mode: int) -> ToolboxMap:
 def _check_mode(mode) -> int:
     """``mode`` as 1, 2 or 3 (a Matlab scalar, 1 x 1 array or float such as 3.0 is accepted)."""
     m = np.asarray(mode)
-    if m.size != 1 or not np.issubdtype(m.dtype, np.number) or float(m.ravel()[0]) not in (1.0, 2.0, 3.0):
+    ok = m.size == 1 and np.issubdtype(m.dtype, np.number)
+    if not ok or float(m.ravel()[0]) not in (1.0, 2.0, 3.0):
         shown = repr(m.ravel()[0].item()) if m.size == 1 else f"an array of shape {m.shape}"
         raise OptionError(
             f"mode must be 1 (time-varying), 2 (constant) or 3 (both), got {shown}; the order is "
