@@ -95,15 +95,17 @@ def _check_map(map_: compat.ToolboxMap, model: mg.KinematicModel, mode: int) -> 
     y = np.zeros(model.nY)
     seg = model.to_segment_matrix()
     r, _, J = compat.residual(y, x, seg, map_)
-    full = mg.evaluate_residuals(model, y, x).jacobian[0]
+    jac = mg.evaluate_residuals(model, y, x).jacobian
+    assert jac is not None
+    full = jac[0]
     assert J.shape == (model.nR, map_.nJ) and map_.nJ == int(sum(
         model.x_size[k] for k in range(n) if expected_active[k]))
-    covered = []
+    covered: list[int] = []
     for k in range(1, n):
         cols = slice(map_.aJ[k] - 1, map_.aJ[k] - 1 + model.x_size[k])
-        own = slice(model.x_start[k], model.x_start[k] + model.x_size[k])
+        own_cols = slice(model.x_start[k], model.x_start[k] + model.x_size[k])
         if expected_active[k]:
-            np.testing.assert_array_equal(J[:, cols], full[:, own])
+            np.testing.assert_array_equal(J[:, cols], full[:, own_cols])
             covered.extend(range(cols.start, cols.stop))
         else:
             assert map_.aJ[k] == 0
@@ -315,8 +317,8 @@ def test_port_example1_without_matplotlib(tmp_path, monkeypatch, capsys):
 
 
 def test_port_example1_runs_as_a_script(tmp_path):
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]),
-               MPLBACKEND="Agg")
+    path = os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])
+    env = dict(os.environ, PYTHONPATH=path, MPLBACKEND="Agg")
     p = subprocess.run([sys.executable, str(EXAMPLES / "port_example1.py"), "--frames", "100",
                         "--out", "p1.png"], cwd=tmp_path, env=env, capture_output=True, text=True,
                        timeout=300, check=False)
