@@ -1,4 +1,4 @@
-"""The original toolbox's two filters, reproduced exactly (DESIGN §5).
+"""The original toolbox's two filters, reproduced exactly (``rotations="additive"``).
 
 Gauss-Newton filter (``estimate``), per frame k:
 
@@ -20,6 +20,17 @@ that does not couple them to active entries they keep their value and their vari
 once, in the first frame, through the cross-covariance: the original does the same, and the
 reference outputs ``X_fixed`` show it.
 
+Rotation joints on the manifold (``FilterConfig(rotations="manifold")``, ``docs/rotations.md``).
+The rotation triplets of ``x`` are a chart ``v = Log(R)``; the prior term becomes
+``½ dᵀ P⁻¹ d`` with ``d = x ⊖ x̃`` and Gauss-Newton works on the local perturbation ``δ`` at the
+current ``x``: with ``D = ∂d/∂δ`` (identity with ``J_r⁻¹(d_v)`` blocks, :mod:`.manifold`),
+``g = Dᵀ P⁻¹ d + Jᵀ V⁻¹ r``, ``H = Dᵀ P⁻¹ D + Jᵀ V⁻¹ J`` (``J`` the local Jacobian), and the
+state moves by retraction ``x ⊕ s·δ``. ``S_k = H⁻¹`` is the covariance in the tangent space at
+``x_k`` and the next prior ``P = S_k + R`` lives in that tangent space (the on-manifold EKF's
+convention). The EKF is the same single step from ``x̃`` (where ``D = I``). Line search, stopping
+rule and everything else are unchanged; with ``"additive"`` (or no rotation joint among the
+estimated entries) the kernel runs the original's arithmetic exactly.
+
 The per-frame loop is compiled with numba: a frame of the 61-entry hand model costs tens of
 microseconds instead of milliseconds of Python (README, "Performance").
 """
@@ -31,8 +42,10 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from ._threads import single_threaded_blas
 from .errors import OptionError
-from .kinematics import column_map, kernel_arrays
+from .kinematics import check_rotations, column_map, kernel_arrays
+from .manifold import _nb_minus_jacobian, _nb_state_minus, _nb_state_retract, rotation_triplets
 from .model import KinematicModel
 from .priors import Priors, check_priors
 from .residuals import _residual_into, check_measurements
@@ -46,21 +59,39 @@ class FilterConfig:
 
     ``max_iter``: Gauss-Newton steps per frame (10). ``rel_tol``: stop when the cost decrease is
     below this fraction of the cost (0.01). ``min_step``: the line search gives up below this
-    scale (1e-10). ``step_factor``: backtracking factor (0.1).
+    scale (1e-10). ``step_factor``: backtracking factor (0.1). ``rotations``: ``"manifold"``
+    (rotation joints updated on SO(3), module docstring) or ``"additive"`` (the seed's
+    rotation vector, singular at ``|v| = 2π``; what ``compat`` uses). ``gate`` (1e-6): innovation
+    gating — a sensor whose innovation at the prior mean is less likely than this under the
+    predicted covariance, ``r_sᵀ (J_s P J_sᵀ + V_ss)⁻¹ r_s > χ²_{n_s}(1 - gate)``, is left out of
+    that frame and reported (``Estimate.info["outliers"]``, (T, n_sensors)); after ``max_gated``
+    (20) rejected frames in a row the sensor is trusted again (the state, not the sensor, is then
+    wrong). ``gate=None`` is the original's filter, which fits every sample (``compat``).
+    ``warn`` (True): a :class:`~mocap_graph.errors.MocapGraphWarning` when samples were gated or
+    the fit is far worse than the noise model (also in ``Estimate.info["warnings"]``).
     """
 
     max_iter: int = 10
     rel_tol: float = 0.01
     min_step: float = 1e-10
     step_factor: float = 0.1
+    rotations: str = "additive"
+    gate: float | None = 1e-6
+    max_gated: int = 20
+    warn: bool = True
 
     def __post_init__(self) -> None:
+        check_rotations(self.rotations)
         if self.max_iter < 1:
             raise OptionError(f"max_iter must be >= 1, got {self.max_iter}")
         if not (0 < self.step_factor < 1):
             raise OptionError(f"step_factor must be in (0, 1), got {self.step_factor}")
         if self.rel_tol < 0 or self.min_step <= 0:
             raise OptionError("rel_tol must be >= 0 and min_step > 0")
+        if self.gate is not None and not (isinstance(self.gate, (int, float)) and 0 < self.gate < 1):
+            raise OptionError(f"gate must be a tail probability in (0, 1) or None, got {self.gate!r}")
+        if not (isinstance(self.max_gated, (int, np.integer)) and self.max_gated >= 0):
+            raise OptionError(f"max_gated must be an integer >= 0, got {self.max_gated!r}")
 
 
 @dataclass(frozen=True)
@@ -77,6 +108,7 @@ class FilterOutput:
     S_last: np.ndarray
     iterations: np.ndarray
     observed: np.ndarray
+    gated: np.ndarray | None = None
 
 
 @njit(cache=True)
@@ -88,13 +120,15 @@ def _quad(a, M):
 @njit(cache=True)
 def _filter_kernel(Y, x0, S0, Rn, V, block, zero_cols, parent, joint, axis, x_start, x_end,
                    col_of, col_end, sens_seg, sens_type, y_start, r_start, ekf, max_iter, rel_tol,
-                   min_step, step_factor):
+                   min_step, step_factor, rot_b, gate, max_gated):
     """The per-frame loop. The algebra (prior, Hessian, inverses) lives on the state entries
     ``block`` (nb,); every other entry keeps its value from ``x0`` (see :func:`run_filter`).
     ``zero_cols`` lists positions within ``block`` of inactive entries whose Jacobian columns are
     zeroed (the original's full-matrix algebra; empty when ``block`` holds the active entries).
     ``col_of``, ``col_end``: the kinematics' column map of ``block``
     (:func:`.kinematics.column_map`), so Jacobians are computed for the block's columns only.
+    ``rot_b``: positions within ``block`` of manifold rotation triplets (empty: the original's
+    additive algebra, unchanged).
 
     Returns X (T, nX), Err (T, nb) of the block, residuals, predictions, costs, S (nb, nb) of the
     last frame, iterations, observed rows.
@@ -104,6 +138,7 @@ def _filter_kernel(Y, x0, S0, Rn, V, block, zero_cols, parent, joint, axis, x_st
     nR = V.shape[0]
     n = parent.size
     nb = block.size
+    nrot = rot_b.size
     X = np.empty((T, nX))
     Err = np.empty((T, nb))
     Res = np.empty((T, nR))
@@ -111,6 +146,13 @@ def _filter_kernel(Y, x0, S0, Rn, V, block, zero_cols, parent, joint, axis, x_st
     Cost = np.empty(T)
     Iters = np.zeros(T, dtype=np.int64)
     Obs = np.zeros((T, nR), dtype=np.bool_)
+    n_sens = r_start.size
+    Gated = np.zeros((T, n_sens), dtype=np.bool_)
+    gated_run = np.zeros(n_sens, dtype=np.int64)
+    gating = False
+    for si in range(n_sens):
+        if np.isfinite(gate[si]):
+            gating = True
     # workspaces
     p = np.empty((n, 3))
     q = np.empty((n, 4))
@@ -139,6 +181,8 @@ def _filter_kernel(Y, x0, S0, Rn, V, block, zero_cols, parent, joint, axis, x_st
         _residual_into(y, xt, parent, joint, axis, x_start, x_end, col_of, col_end, sens_seg,
                        sens_type, y_start, r_start, True, r, pred, J, p, q, Rw, Jp, Jw)
         obs = ~np.isnan(r)
+        if gating:
+            _gate_sensors(r, J, P, V, obs, r_start, zero_cols, gate, max_gated, gated_run, Gated[t])
         idx = np.flatnonzero(obs)
         Obs[t] = obs
         if not have_vinv or not np.array_equal(obs, obs_prev):
@@ -155,11 +199,17 @@ def _filter_kernel(Y, x0, S0, Rn, V, block, zero_cols, parent, joint, axis, x_st
             H = Pinv + JtV @ Jo
             S = np.linalg.inv(H)
             x = xt.copy()
-            x[block] = xt_b - S @ (JtV @ ro)
+            if nrot == 0:
+                x[block] = xt_b - S @ (JtV @ ro)
+            else:  # at x̃ the prior's D is the identity: the same step, applied by retraction
+                x[block] = _nb_state_retract(xt_b, -(S @ (JtV @ ro)), rot_b)
             _residual_into(y, x, parent, joint, axis, x_start, x_end, col_of, col_end, sens_seg,
                            sens_type, y_start, r_start, False, r, pred, J, p, q, Rw, Jp, Jw)
             ro = r[idx].copy()
-            d = x[block] - xt_b
+            if nrot == 0:
+                d = x[block] - xt_b
+            else:
+                d = _nb_state_minus(x[block], xt_b, rot_b)
             c = _quad(ro, Vinv) + _quad(d, Pinv)
             Iters[t] = 1
         else:
@@ -169,21 +219,33 @@ def _filter_kernel(Y, x0, S0, Rn, V, block, zero_cols, parent, joint, axis, x_st
             fresh = True  # r, pred hold the values at x (J always does)
             while it < max_iter:
                 JtV = np.ascontiguousarray(Jo.T) @ Vinv
-                g = Pinv @ (x[block] - xt_b) + JtV @ ro
-                H = Pinv + JtV @ Jo
+                if nrot == 0:
+                    g = Pinv @ (x[block] - xt_b) + JtV @ ro
+                    H = Pinv + JtV @ Jo
+                else:
+                    d = _nb_state_minus(x[block], xt_b, rot_b)
+                    DtP = np.ascontiguousarray(_nb_minus_jacobian(d, rot_b).T) @ Pinv
+                    g = DtP @ d + JtV @ ro
+                    H = DtP @ _nb_minus_jacobian(d, rot_b) + JtV @ Jo
                 dx = -np.linalg.solve(H, g)
                 s = 1.0
                 accepted = False
                 cn = c
                 xn = x.copy()
                 while s >= min_step:
-                    xn[block] = x[block] + s * dx
+                    if nrot == 0:
+                        xn[block] = x[block] + s * dx
+                    else:
+                        xn[block] = _nb_state_retract(x[block], s * dx, rot_b)
                     _residual_into(y, xn, parent, joint, axis, x_start, x_end, col_of,
                                    col_end, sens_seg, sens_type, y_start, r_start, False, r, pred,
                                    J, p, q, Rw, Jp, Jw)
                     fresh = False
                     rn = r[idx]
-                    cn = _quad(rn, Vinv) + _quad(xn[block] - xt_b, Pinv)
+                    if nrot == 0:
+                        cn = _quad(rn, Vinv) + _quad(xn[block] - xt_b, Pinv)
+                    else:
+                        cn = _quad(rn, Vinv) + _quad(_nb_state_minus(xn[block], xt_b, rot_b), Pinv)
                     if cn < c:
                         accepted = True
                         break
@@ -209,7 +271,12 @@ def _filter_kernel(Y, x0, S0, Rn, V, block, zero_cols, parent, joint, axis, x_st
                 _residual_into(y, x, parent, joint, axis, x_start, x_end, col_of, col_end,
                                sens_seg, sens_type, y_start, r_start, False, r, pred, J, p, q, Rw,
                                Jp, Jw)
-            H = Pinv + np.ascontiguousarray(Jo.T) @ Vinv @ Jo
+            if nrot == 0:
+                H = Pinv + np.ascontiguousarray(Jo.T) @ Vinv @ Jo
+            else:  # the tangent-space covariance at the final x
+                D = _nb_minus_jacobian(_nb_state_minus(x[block], xt_b, rot_b), rot_b)
+                H = (np.ascontiguousarray(D.T) @ Pinv @ D
+                     + np.ascontiguousarray(Jo.T) @ Vinv @ Jo)
             S = np.linalg.inv(H)
         S = 0.5 * (S + S.T)
         X[t] = x
@@ -221,7 +288,56 @@ def _filter_kernel(Y, x0, S0, Rn, V, block, zero_cols, parent, joint, axis, x_st
         Cost[t] = c
         x_prev = x
         S_prev = S
-    return X, Err, Res, Pred, Cost, S, Iters, Obs
+    return X, Err, Res, Pred, Cost, S, Iters, Obs, Gated
+
+
+@njit(cache=True)
+def _gate_sensors(r, J, P, V, obs, r_start, zero_cols, gate, max_gated, gated_run, gated_t):
+    """Innovation gating at the prior mean: sensor s is left out of this frame when
+
+        d² = r_sᵀ (J_s P J_sᵀ + V_ss)⁻¹ r_s > gate[s]
+
+    (over its observed rows; ``gate`` = the χ² quantile of its rows at the tail probability), so
+    a gross error cannot drag the state away. A sensor rejected for more than ``max_gated``
+    frames in a row is accepted again: then it is the state that is wrong, not the sensor."""
+    nR = r.size
+    nb = J.shape[1]
+    n_sens = r_start.size
+    for si in range(n_sens):
+        if not np.isfinite(gate[si]):
+            continue
+        r0 = r_start[si]
+        r1 = r_start[si + 1] if si + 1 < n_sens else nR
+        rows = np.empty(r1 - r0, dtype=np.int64)
+        m = 0
+        for a in range(r0, r1):
+            if obs[a]:
+                rows[m] = a
+                m += 1
+        if m == 0:
+            continue
+        Js = np.empty((m, nb))
+        rs = np.empty(m)
+        for a in range(m):
+            Js[a] = J[rows[a]]
+            rs[a] = r[rows[a]]
+        for c in zero_cols:
+            Js[:, c] = 0.0
+        Sinn = Js @ P @ np.ascontiguousarray(Js.T)
+        for a in range(m):
+            for b in range(m):
+                Sinn[a, b] += V[rows[a], rows[b]]
+        d2 = rs @ np.linalg.solve(Sinn, rs)
+        if d2 > gate[si] or not np.isfinite(d2):
+            if gated_run[si] < max_gated:
+                for a in range(m):
+                    obs[rows[a]] = False
+                gated_t[si] = True
+                gated_run[si] += 1
+            else:
+                gated_run[si] = 0
+        else:
+            gated_run[si] = 0
 
 
 @njit(cache=True)
@@ -250,6 +366,10 @@ def run_filter(model: KinematicModel, Y, priors: Priors, *, mode: int = 3, ekf: 
     algebra on the active block only (nA x nA instead of nX x nX: for the whole-body model in
     mode 1, 23 x 23 instead of 209 x 209). When the prior does couple them (example 2's second
     pass, ``S1``), the full-matrix algebra of the original is kept, inactive columns zeroed.
+
+    ``config.rotations`` chooses how rotation joints are updated (module docstring); with
+    ``"manifold"``, ``Err`` and ``S_last`` of rotation joints are tangent-space quantities
+    (radians about the segment's own axes).
     """
     cfg = config or FilterConfig()
     Y = check_measurements(model, Y)
@@ -265,14 +385,23 @@ def run_filter(model: KinematicModel, Y, priors: Priors, *, mode: int = 3, ekf: 
         block, zero_cols = a_idx, np.zeros(0, np.int64)
     block = np.ascontiguousarray(block, dtype=np.int64)
     zero_cols = np.ascontiguousarray(zero_cols, dtype=np.int64)
-    k = kernel_arrays(model)
+    k = kernel_arrays(model, cfg.rotations)
     col_of, col_end = column_map(model, block)
-    X, Err_b, Res, Pred, Cost, S_b, Iters, Obs = _filter_kernel(
-        Y, pr.x0, pr.S0, pr.R, pr.V, block, zero_cols, k.parent, k.joint, k.axis, k.x_start,
-        k.x_end, col_of, col_end, k.sensor_segments, k.sensor_type, k.y_start, k.r_start, bool(ekf),
-        int(cfg.max_iter), float(cfg.rel_tol), float(cfg.min_step), float(cfg.step_factor))
+    rot_b = (rotation_triplets(block, model.x_start[model.joint == 4]) if cfg.rotations == "manifold"
+             else np.zeros(0, np.int64))
+    gate = np.full(model.n_sensors, np.inf)
+    if cfg.gate is not None and model.n_sensors:
+        from scipy.stats import chi2
+
+        gate[:] = chi2.isf(cfg.gate, np.diff(np.append(model.r_start, model.nR)))
+    with single_threaded_blas():
+        X, Err_b, Res, Pred, Cost, S_b, Iters, Obs, Gated = _filter_kernel(
+            Y, pr.x0, pr.S0, pr.R, pr.V, block, zero_cols, k.parent, k.joint, k.axis, k.x_start,
+            k.x_end, col_of, col_end, k.sensor_segments, k.sensor_type, k.y_start, k.r_start, bool(ekf),
+            int(cfg.max_iter), float(cfg.rel_tol), float(cfg.min_step), float(cfg.step_factor), rot_b,
+            gate, int(cfg.max_gated))
     if block.size == model.nX:
-        return FilterOutput(X, Err_b, Res, Pred, Cost, S_b, Iters, Obs)
+        return FilterOutput(X, Err_b, Res, Pred, Cost, S_b, Iters, Obs, Gated)
     # reassemble the full covariance: the inactive block grew by R each frame, no cross terms
     T = Y.shape[0]
     S = pr.S0 + T * pr.R
@@ -283,26 +412,69 @@ def run_filter(model: KinematicModel, Y, priors: Priors, *, mode: int = 3, ekf: 
     Err[:, a_idx] = Err_b
     frames = np.arange(1, T + 1)[:, None]
     Err[:, i_idx] = np.sqrt(np.maximum(np.diag(pr.S0)[i_idx] + frames * np.diag(pr.R)[i_idx], 0.0))
-    return FilterOutput(X, Err, Res, Pred, Cost, S, Iters, Obs)
+    return FilterOutput(X, Err, Res, Pred, Cost, S, Iters, Obs, Gated)
 
 
-def _to_estimate(model: KinematicModel, out: FilterOutput, method: str, mode: int, priors: Priors):
+#: Measurement χ² per observed row above which a fit is reported as far worse than the noise
+#: model (residuals twice the assumed noise); the smoother's ``divergence_chi2`` default.
+MISFIT_CHI2 = 4.0
+
+
+def filter_doubts(model: KinematicModel, out: FilterOutput, V: np.ndarray, method: str) -> list[str]:
+    """What a filter run should warn about: samples gated as outliers, and a fit far worse than
+    the noise model (measurement χ² per observed row, ``Σ r²/V_ii / n``, above
+    :data:`MISFIT_CHI2`)."""
+    notes = []
+    with np.errstate(invalid="ignore"):
+        z2 = out.residual**2 / np.diag(V)[None, :]
+    n = int(np.count_nonzero(~np.isnan(z2)))
+    chi2 = float(np.nansum(z2)) / max(n, 1)
+    if n and chi2 > MISFIT_CHI2:
+        notes.append(f"the {method} fits the data far worse than the noise model: measurement χ² per "
+                     f"observed row {chi2:.3g} > {MISFIT_CHI2:g} (residuals about {np.sqrt(chi2):.2g}x the "
+                     "assumed noise): check the model, the noise levels V and the data")
+    if out.gated is not None and out.gated.any():
+        per = out.gated.sum(axis=0)
+        names = model.sensor_names()
+        worst = ", ".join(f"{names[s]} ({int(per[s])})" for s in np.argsort(-per)[:3] if per[s])
+        notes.append(f"the {method} left out {int(per.sum())} sensor samples as outliers (innovation "
+                     f"gate; most: {worst}); see Estimate.info['outliers']; FilterConfig(gate=None) "
+                     "fits every sample")
+    return notes
+
+
+def _to_estimate(model: KinematicModel, out: FilterOutput, method: str, mode: int, priors: Priors,
+                 cfg: FilterConfig):
+    import warnings
+
+    from .errors import MocapGraphWarning
     from .results import Estimate
 
+    notes = filter_doubts(model, out, priors.V, method)
+    if cfg.warn:
+        for msg in notes:
+            warnings.warn(msg, MocapGraphWarning, stacklevel=3)
     return Estimate(model=model, method=method, X=out.X, Err=out.Err, residual=out.residual,
                     prediction=out.prediction, cost=out.cost, S_last=out.S_last,
                     iterations=out.iterations, info={"mode": mode, "priors": priors,
-                                                     "observed": out.observed})
+                                                     "observed": out.observed,
+                                                     "outliers": out.gated,
+                                                     "warnings": notes,
+                                                     "rotations": cfg.rotations})
 
 
 def gauss_newton_filter(model: KinematicModel, Y, priors: Priors, *, mode: int = 3,
                         config: FilterConfig | None = None):
     """The original's Gauss-Newton filter (``estimate``) on ``Y`` (T, nY) -> :class:`Estimate`."""
-    out = run_filter(model, Y, priors, mode=mode, ekf=False, config=config)
-    return _to_estimate(model, out, "gauss-newton filter", mode, priors)
+    cfg = config or FilterConfig()
+    out = run_filter(model, Y, priors, mode=mode, ekf=False, config=cfg)
+    return _to_estimate(model, out, "gauss-newton filter", mode, priors, cfg)
 
 
-def extended_kalman_filter(model: KinematicModel, Y, priors: Priors, *, mode: int = 3):
-    """The original's EKF (``estimate_ekf``) on ``Y`` (T, nY) -> :class:`Estimate`."""
-    out = run_filter(model, Y, priors, mode=mode, ekf=True)
-    return _to_estimate(model, out, "extended Kalman filter", mode, priors)
+def extended_kalman_filter(model: KinematicModel, Y, priors: Priors, *, mode: int = 3,
+                           config: FilterConfig | None = None):
+    """The original's EKF (``estimate_ekf``) on ``Y`` (T, nY) -> :class:`Estimate`. Of
+    ``config`` only ``rotations`` applies (the EKF takes one step per frame, no line search)."""
+    cfg = config or FilterConfig()
+    out = run_filter(model, Y, priors, mode=mode, ekf=True, config=cfg)
+    return _to_estimate(model, out, "extended Kalman filter", mode, priors, cfg)

@@ -1,6 +1,6 @@
 """Forward kinematics of the segment tree and its analytic Jacobians.
 
-For segment ``k`` with parent ``a`` (parent frame ``p_a``, ``R_a``, ``q_a``), DESIGN §1:
+For segment ``k`` with parent ``a`` (parent frame ``p_a``, ``R_a``, ``q_a``):
 
 =============  ==========================================  ===================
 joint          child frame                                 parameters
@@ -19,7 +19,12 @@ angular Jacobian ``Jw_k`` (3 x nX) with ``dR_k = [Jw_k dx]_× R_k``:
 - H:    ``Jw_k = Jw_a + R_a e_axis`` in column θ; ``Jp_k = Jp_a``.
 - R:    ``Jw_k = Jw_a + R_a J_l(v)`` in columns v, with the SO(3) left Jacobian
   ``J_l(v) = I + (1 - cos φ)/φ² [v]_× + (φ - sin φ)/φ³ [v]_×²``, ``φ = |v|``;
-  ``Jp_k = Jp_a``.
+  ``Jp_k = Jp_a``. This is the derivative with respect to the additive rotation vector
+  (``rotations="additive"``, the seed's); it is singular at ``|v| = 2π``.
+- R on the manifold (``rotations="manifold"``, kernel joint code 5, see
+  ``docs/rotations.md``): the same pose, derivatives with respect to the local right
+  perturbation ``δ`` (``q_k = q_a ⊗ Exp(v) ⊗ Exp(δ)``): ``Jw_k = Jw_a + R_k`` in columns v
+  (the child's own axes in world), never singular.
 
 Segment ``k`` depends only on entries of its ancestors, which come earlier in the state, so
 column loops stop at the end of segment ``k``'s own entries.
@@ -35,7 +40,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from .errors import DataShapeError
+from .errors import DataShapeError, OptionError
 from .model import KinematicModel
 
 __all__ = [
@@ -222,6 +227,14 @@ def _forward(x, parent, joint, axis, x_start, x_end, col_of, col_end, with_jac, 
                     if c >= 0:
                         for r_ in range(3):
                             Jw[k, r_, c] += R[a, r_, axis[k]]
+                elif jt == 5:
+                    # manifold rotation: q_k = q_a ⊗ Exp(v) ⊗ Exp(δ), ω = R_k δ at δ = 0
+                    for j in range(3):
+                        c = col_of[i0 + j]
+                        if c < 0:
+                            continue
+                        for r_ in range(3):
+                            Jw[k, r_, c] += R[k, r_, j]
                 else:
                     _left_jacobian(x[i0], x[i0 + 1], x[i0 + 2], Jl)
                     for j in range(3):
@@ -292,12 +305,29 @@ class KernelArrays:
     nR: int
 
 
-_KERNEL_CACHE: dict[int, tuple[KinematicModel, KernelArrays]] = {}
+_KERNEL_CACHE: dict[tuple[int, str], tuple[KinematicModel, KernelArrays]] = {}
+
+#: Kernel joint code of a rotation joint held on the manifold (local Jacobian, same pose).
+MANIFOLD_ROTATION = 5
+ROTATIONS = ("additive", "manifold")
 
 
-def kernel_arrays(model: KinematicModel) -> KernelArrays:
-    """Kernel arrays of ``model``, computed once per model object."""
-    hit = _KERNEL_CACHE.get(id(model))
+def check_rotations(rotations: str) -> str:
+    """``rotations`` if it is ``"additive"`` or ``"manifold"``, else an :class:`OptionError`."""
+    if rotations not in ROTATIONS:
+        raise OptionError(f"rotations must be 'additive' or 'manifold', got {rotations!r}")
+    return rotations
+
+
+def kernel_arrays(model: KinematicModel, rotations: str = "additive") -> KernelArrays:
+    """Kernel arrays of ``model``, computed once per model object and ``rotations``.
+
+    ``rotations="manifold"`` replaces the rotation joints' code 4 by :data:`MANIFOLD_ROTATION`
+    in ``joint``, so every kernel computes Jacobians with respect to the local perturbation of
+    those joints (``docs/rotations.md``); ``"additive"`` (default) keeps the seed's.
+    """
+    check_rotations(rotations)
+    hit = _KERNEL_CACHE.get((id(model), rotations))
     if hit is not None and hit[0] is model:
         return hit[1]
     i64 = lambda a: np.ascontiguousarray(np.asarray(a, dtype=np.int64))
@@ -307,8 +337,11 @@ def kernel_arrays(model: KinematicModel) -> KernelArrays:
         # segments without parameters inherit their parent's extent.
         own = model.x_start[k] + model.x_size[k]
         x_end[k] = max(own, x_end[model.parent[k]])
+    joint = i64(model.joint).copy()
+    if rotations == "manifold":
+        joint[joint == 4] = MANIFOLD_ROTATION
     ka = KernelArrays(
-        parent=i64(model.parent), joint=i64(model.joint), axis=i64(model.axis),
+        parent=i64(model.parent), joint=joint, axis=i64(model.axis),
         x_start=i64(model.x_start), x_end=x_end,
         sensor_segments=i64(model.sensor_segments),
         sensor_type=i64(model.sensor[model.sensor_segments]) if model.n_sensors else np.zeros(0, np.int64),
@@ -316,7 +349,7 @@ def kernel_arrays(model: KinematicModel) -> KernelArrays:
     )
     if len(_KERNEL_CACHE) > 64:
         _KERNEL_CACHE.clear()
-    _KERNEL_CACHE[id(model)] = (model, ka)
+    _KERNEL_CACHE[(id(model), rotations)] = (model, ka)
     return ka
 
 

@@ -1,6 +1,6 @@
 """Residuals of position, quaternion and goniometer sensors, their Jacobians, and missing data.
 
-For sensor segment ``s`` with world pose ``p_s, q_s`` (DESIGN §3):
+For sensor segment ``s`` with world pose ``p_s, q_s``:
 
 - position:    ``r = y - p_s``                               (3 rows), ``J = -Jp_s``
 - quaternion:  ``r = vec(conj(q_s) ⊗ y)``                     (3 rows)
@@ -19,7 +19,9 @@ Missing data: a sensor whose *first* measured value is NaN is missing (all its r
 other row whose residual is NaN (a NaN later component of a position; any NaN in a quaternion)
 is dropped as well. ``observed = ~isnan(r)``.
 
-``J`` always has all ``nX`` columns; estimators select the active ones.
+``J`` always has all ``nX`` columns; estimators select the active ones. ``Jw_s`` is whatever
+the kinematics give: with manifold rotation joints (kernel joint code 5) it is the derivative
+with respect to their local perturbations, and so is ``J`` (nothing here changes).
 """
 
 from __future__ import annotations
@@ -234,16 +236,22 @@ def _check_states(model: KinematicModel, X) -> np.ndarray:
     return np.ascontiguousarray(X)
 
 
-def evaluate_residuals(model: KinematicModel, Y, X, *, jacobian: bool = True) -> ResidualEvaluation:
+def evaluate_residuals(model: KinematicModel, Y, X, *, jacobian: bool = True,
+                       rotations: str = "additive") -> ResidualEvaluation:
     """Residuals, predictions and (optionally) Jacobians for measurements ``Y`` (T, nY) and
-    states ``X`` (T, nX) (or single frames as vectors; ``X`` of one frame broadcasts)."""
+    states ``X`` (T, nX) (or single frames as vectors; ``X`` of one frame broadcasts).
+
+    ``rotations``: ``"additive"`` (default) gives the Jacobian columns of rotation joints with
+    respect to the rotation vector itself (``∂r/∂v``, the seed's); ``"manifold"`` with respect
+    to the local right perturbation ``δ`` of ``Exp(v) Exp(δ)`` (``docs/rotations.md``).
+    Residuals and predictions do not depend on it."""
     Y = check_measurements(model, Y)
     X = _check_states(model, X)
     if X.shape[0] == 1 and Y.shape[0] > 1:
         X = np.ascontiguousarray(np.broadcast_to(X, (Y.shape[0], model.nX)))
     if X.shape[0] != Y.shape[0]:
         raise DataShapeError(f"states have {X.shape[0]} frames, measurements {Y.shape[0]}")
-    k = kernel_arrays(model)
+    k = kernel_arrays(model, rotations)
     r, pred, J = _residual_batch(Y, X, k.parent, k.joint, k.axis, k.x_start, k.x_end,
                                  k.sensor_segments, k.sensor_type, k.y_start, k.r_start,
                                  k.nR, jacobian)

@@ -11,7 +11,7 @@ from helpers import random_segment_matrix
 
 from mocap_graph.errors import OptionError
 from mocap_graph.graph import SmootherConfig, smooth, smooth_trials
-from mocap_graph.graph.factors import W_KEY, GraphProblem, RobustLoss, build_nonlinear_graph
+from mocap_graph.graph.factors import W_KEY, GraphProblem, RobustLoss, build_nonlinear_graph, chart_jacobian
 from mocap_graph.graph.smoother import marginals, solve_linear
 from mocap_graph.model import KinematicModel
 from mocap_graph.priors import Priors, compressed_priors
@@ -38,17 +38,37 @@ def information(gfg: gtsam.GaussianFactorGraph, ordering) -> np.ndarray:
     return np.asarray(H), np.asarray(eta)
 
 
+def chart_transform(prob, Xp_list, w) -> np.ndarray:
+    """Block-diagonal ``T = ∂δ/∂x`` over ``prob.ordering()``: the CustomFactor graph's Jacobians
+    are with respect to the chart (GTSAM's vector values), the bulk ones to the local
+    perturbation, ``H_chart = H_local T`` (identity without manifold rotations)."""
+    blocks = []
+    if prob.nPa:
+        for Xp in Xp_list:
+            blocks += [chart_jacobian(x, prob.rot_p) for x in Xp]
+    if prob.nWa:
+        blocks.append(chart_jacobian(w, prob.rot_w))
+    import scipy.linalg
+    return scipy.linalg.block_diag(*blocks)
+
+
+@pytest.mark.parametrize("rotations", ["additive", "manifold"])
 @pytest.mark.parametrize("full_V", [False, True])
 @pytest.mark.parametrize("mode", [1, 2, 3])
-def test_bulk_linearisation_equals_custom_factor_graph(mode, full_V):
+def test_bulk_linearisation_equals_custom_factor_graph(mode, full_V, rotations):
     m, sim, pr = small_problem(1, full_V=full_V)
-    prob = GraphProblem.create(m, [sim.Y], pr, mode=mode)
+    prob = GraphProblem.create(m, [sim.Y], pr, mode=mode, rotations=rotations)
+    rot_active = m.active_mask(mode)[m.x_start[m.joint == 4]]
+    assert prob.rot_p.size + prob.rot_w.size == (rot_active.sum() if rotations == "manifold" else 0)
     Xp, w = prob.initial_values([sim.X_true])
     w = w + 0.05
+    Xp = [x + 0.3 * np.sin(np.arange(x.size)).reshape(x.shape) for x in Xp]  # off the prior mean
     graph, values = build_nonlinear_graph(prob, Xp, w)
     o = prob.ordering()
+    T = chart_transform(prob, Xp, w)
     H1, g1 = information(graph.linearize(values), o)
     H2, g2 = information(prob.linearize(Xp, w), o)
+    H2, g2 = T.T @ H2 @ T, T.T @ g2
     assert H1.shape == H2.shape and H1.shape[0] > 0
     np.testing.assert_allclose(H1, H2, rtol=1e-10, atol=1e-10 * np.abs(H1).max())
     np.testing.assert_allclose(g1, g2, rtol=1e-10, atol=1e-10 * max(1, np.abs(g1).max()))
@@ -56,12 +76,15 @@ def test_bulk_linearisation_equals_custom_factor_graph(mode, full_V):
     assert graph.error(values) == pytest.approx(prob.objective(Xp, w), rel=1e-12)
 
 
-def test_gtsam_optimizer_on_custom_graph_reaches_our_map_and_marginals():
+@pytest.mark.parametrize("rotations", ["additive", "manifold"])
+def test_gtsam_optimizer_on_custom_graph_reaches_our_map_and_marginals(rotations):
     """Independent path: GTSAM's Levenberg-Marquardt on the CustomFactor graph (two trials
-    sharing the constants) vs our bulk Gauss-Newton and O(T) marginals."""
+    sharing the constants) vs our bulk Gauss-Newton and O(T) marginals. With manifold rotations
+    GTSAM works in the chart (vector values) and its marginals are chart covariances:
+    ``Σ_local = T Σ_chart Tᵀ``."""
     m, sim, pr = small_problem(2, T=20)
     _, sim2, _ = small_problem(2, T=15)
-    cfg = SmootherConfig(rel_tol=1e-13, max_iter=100)
+    cfg = SmootherConfig(rel_tol=1e-13, max_iter=100, rotations=rotations)
     ours = smooth_trials(m, [sim.Y, sim2.Y], pr, config=cfg)
     prob = ours.problem
     Xp = [e.X[:, prob.p_idx] for e in ours.estimates]
@@ -78,12 +101,14 @@ def test_gtsam_optimizer_on_custom_graph_reaches_our_map_and_marginals():
     np.testing.assert_allclose(sol.atVector(W_KEY), w, atol=1e-6)
     marg = gtsam.Marginals(graph, sol)
     covs, cross, SW = marginals(prob, Xp, w)
-    np.testing.assert_allclose(marg.marginalCovariance(W_KEY), SW, rtol=1e-5, atol=1e-9)
+    Tw = chart_jacobian(w, prob.rot_w)
+    np.testing.assert_allclose(Tw @ marg.marginalCovariance(W_KEY) @ Tw.T, SW, rtol=1e-5, atol=1e-9)
     for trial, t in ((0, 0), (0, 7), (0, 19), (1, 0), (1, 14)):
         k = int(prob.frame_keys(trial)[t])
-        np.testing.assert_allclose(marg.marginalCovariance(k), covs[trial][t], rtol=1e-5, atol=1e-9)
+        Tk = chart_jacobian(Xp[trial][t], prob.rot_p)
+        np.testing.assert_allclose(Tk @ marg.marginalCovariance(k) @ Tk.T, covs[trial][t], rtol=1e-5, atol=1e-9)
         joint = marg.jointMarginalCovariance(gtsam.KeyVector([k, W_KEY])).fullMatrix()
-        np.testing.assert_allclose(joint[:prob.nPa, prob.nPa:], cross[trial][t], rtol=1e-5, atol=1e-9)
+        np.testing.assert_allclose(Tk @ joint[:prob.nPa, prob.nPa:] @ Tw.T, cross[trial][t], rtol=1e-5, atol=1e-9)
 
 
 @pytest.mark.parametrize("chunk", [1, 3, 7, 1000])

@@ -7,7 +7,7 @@ import pytest
 from helpers import assert_jacobian_matches_fd, random_segment_matrix
 
 from mocap_graph.kinematics import forward_kinematics, quat_multiply, quat_to_rotmat, rotvec_to_quat
-from mocap_graph.model import KinematicModel, SensorType
+from mocap_graph.model import KinematicModel, Segment, SensorType
 from mocap_graph.residuals import evaluate_residuals
 
 
@@ -111,3 +111,67 @@ def test_missing_data_rule():
         yy[row] = np.nan
         obs = evaluate_residuals(m, yy, x).observed[0]
         assert sorted(np.flatnonzero(~obs)) == dropped, (row, np.flatnonzero(~obs))
+
+
+# --------------------------------------------------------------------------- manifold rotations
+from mocap_graph.kinematics import kernel_arrays  # noqa: E402
+from mocap_graph.manifold import state_retract  # noqa: E402
+
+
+def _aligned_residual_along_retraction(model, y, x):
+    """d -> r(x ⊕ d) with each quaternion sensor's residual taken with the sign of its
+    quaternion at x (a retraction may re-wrap a rotation vector past π, which flips the
+    predicted quaternion and hence the residual's sign; the cost does not change)."""
+    rot = model.x_start[model.joint == 4]
+    qs = [i for i, s in enumerate(model.sensor_segments) if model.sensor[s] == SensorType.QUATERNION]
+    ref = evaluate_residuals(model, y, x, jacobian=False).prediction[0]
+
+    def f(d):
+        ev = evaluate_residuals(model, y, state_retract(x, d, rot), jacobian=False)
+        r = ev.residual[0].copy()
+        for i in qs:
+            yr, rr = model.sensor_y_rows(i), model.sensor_r_rows(i)
+            r[rr] *= np.sign(ev.prediction[0][yr] @ ref[yr])
+        return r
+    return f
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_manifold_jacobian_random_trees_along_retractions(seed):
+    """The local Jacobian (rotations="manifold") equals finite differences along x ⊕ h e_i, with
+    rotation joints at random angles and at angles near 0, π, 2π and 3π."""
+    rng = np.random.default_rng(100 + seed)
+    model = KinematicModel.from_segment_matrix(random_segment_matrix(rng, 14))
+    assert kernel_arrays(model, "manifold").joint.tolist().count(5) == int(np.sum(model.joint == 4)) > 0
+    y = _random_measurement(model, rng)
+    rot = model.x_start[model.joint == 4]
+    for angle in (None, 1e-7, np.pi - 1e-4, np.pi, 2 * np.pi - 1e-3, 2 * np.pi, 3 * np.pi + 1e-3):
+        x = rng.normal(size=model.nX) * 1.5
+        if angle is not None:
+            for i in rot:
+                a = rng.normal(size=3)
+                x[i:i + 3] = angle * a / np.linalg.norm(a)
+        J = evaluate_residuals(model, y, x, rotations="manifold").jacobian[0]
+        assert_jacobian_matches_fd(_aligned_residual_along_retraction(model, y, x), J,
+                                   np.zeros(model.nX), rtol=1e-6, h=1e-6)
+        # residuals and predictions do not depend on the convention
+        ev_a = evaluate_residuals(model, y, x)
+        ev_m = evaluate_residuals(model, y, x, rotations="manifold")
+        np.testing.assert_array_equal(ev_a.residual, ev_m.residual)
+        # the additive Jacobian is unchanged by default; the columns of non-rotation entries agree
+        other = np.setdiff1d(np.arange(model.nX), np.concatenate([np.arange(i, i + 3) for i in rot]))
+        np.testing.assert_array_equal(ev_a.jacobian[0][:, other], J[:, other])
+
+
+def test_manifold_jacobian_is_regular_where_the_additive_one_is_singular():
+    """At |v| = 2π the additive rotation-vector Jacobian of a quaternion sensor has rank 1; the
+    local one has rank 3."""
+    m = KinematicModel.from_segments([Segment("world", None),
+                                      Segment("b", "world", "rotation", sensor="quaternion")])
+    x = 2 * np.pi * np.array([0.6, 0.0, 0.8])
+    y = np.array([1.0, 0.0, 0.0, 0.0])
+    Ja = evaluate_residuals(m, y, x).jacobian[0]
+    Jm = evaluate_residuals(m, y, x, rotations="manifold").jacobian[0]
+    sa, sm = np.linalg.svd(Ja, compute_uv=False), np.linalg.svd(Jm, compute_uv=False)
+    assert sa[1] < 1e-12 * sa[0]
+    np.testing.assert_allclose(sm, 0.5, rtol=1e-12)  # ½ (e_w I - [e_v]x) with e = ±1

@@ -1,6 +1,6 @@
 """The factor graph of a trial (or of several trials of one subject) and its linearisation.
 
-Variables (DESIGN §7): ``X_k`` — the active time-varying entries at frame k, one per frame and
+Variables: ``X_k`` — the active time-varying entries at frame k, one per frame and
 trial — and ``W`` — the active constant entries, one for all frames and trials. Entries that
 ``mode`` does not estimate are fixed at ``x0``.
 
@@ -13,8 +13,18 @@ Factors, each a whitened residual ``e`` with cost ``½‖e‖²``:
   ``C = S0 + R`` on the active entries (conditioned on the inactive ones at ``x0``). Splitting it
   lets several trials share one prior on ``W``;
 - Brownian motion: ``e = L_Q⁻¹ (X_{k+1} - X_k)``, ``Q = R`` on the active time-varying entries;
-- measurement, per frame: ``e = L_V⁻¹ r`` over the rows observed in that frame (DESIGN §3),
-  ``L_V L_Vᵀ = V`` restricted to those rows.
+- measurement, per frame: ``e = L_V⁻¹ r`` over the rows observed in that frame (the
+  missing-data rule of :mod:`..residuals`), ``L_V L_Vᵀ = V`` restricted to those rows.
+
+Rotation joints (``rotations="manifold"``, ``docs/rotations.md``). Their three entries in
+``X_k`` / ``W`` are the chart ``v = Log(R)`` (``|v| <= π``); every difference above becomes the
+manifold minus ``⊖`` (:mod:`..manifold`: ``v ⊖ v_ref = Log(Exp(v_ref)ᵀ Exp(v))``, plain
+subtraction on the other entries), e.g. the Brownian factor ``e = L_Q⁻¹ (X_{k+1} ⊖ X_k)``, and
+every Jacobian is with respect to the local right perturbation (``x ⊕ δ``): ``J_r⁻¹(d)`` on the
+later / measured value and ``-J_l⁻¹(d)`` on the reference, and the measurement Jacobians from
+the kinematics' local form. Steps are applied by :meth:`GraphProblem.retract`; marginal
+covariances are tangent-space covariances at the estimate. With ``"additive"`` (the seed's
+rotation vector) every ``⊖`` is a subtraction and every ``D`` the identity.
 
 The objective is the negative log posterior up to a constant, ``F = ½ Σ ‖e‖²``.
 
@@ -38,10 +48,10 @@ import numpy as np
 import scipy.linalg
 
 from ..errors import DataShapeError, OptionError
-from ..kinematics import kernel_arrays
+from ..kinematics import check_rotations, column_map, kernel_arrays
+from ..manifold import right_jacobian, rotation_triplets, state_minus, state_minus_jacobians, state_retract
 from ..model import Category, KinematicModel
 from ..priors import Priors, check_priors
-from ..kinematics import column_map
 from ..residuals import _residual_batch, _residual_batch_columns, check_measurements
 
 __all__ = ["W_KEY", "GraphProblem", "RobustLoss", "build_nonlinear_graph"]
@@ -129,6 +139,10 @@ class GraphProblem:
     mode: int
     Ys: list[np.ndarray]
     robust: RobustLoss | None = None
+    rotations: str = "additive"
+    #: positions of the manifold rotation triplets within X_k (``p_idx``) and W (``w_idx``)
+    rot_p: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64), repr=False)
+    rot_w: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64), repr=False)
     # computed in create()
     p_idx: np.ndarray = field(default_factory=lambda: np.zeros(0, int), repr=False)  # active tv indices
     w_idx: np.ndarray = field(default_factory=lambda: np.zeros(0, int), repr=False)  # active constants
@@ -144,7 +158,10 @@ class GraphProblem:
     # ------------------------------------------------------------------ construction
     @classmethod
     def create(cls, model: KinematicModel, Ys, priors: Priors, *, mode: int = 3,
-               robust: RobustLoss | None = None) -> GraphProblem:
+               robust: RobustLoss | None = None, rotations: str = "additive") -> GraphProblem:
+        """The problem of trials ``Ys`` (list of (T_i, nY)); ``rotations``: ``"manifold"`` or
+        ``"additive"`` (module docstring)."""
+        check_rotations(rotations)
         if isinstance(Ys, np.ndarray):
             Ys = [Ys]
         Ys = [check_measurements(model, Y) for Y in Ys]
@@ -183,7 +200,13 @@ class GraphProblem:
             raise OptionError("R must be zero on the constants in the smoother (one variable holds "
                               "them for all frames); make a drifting parameter time-varying instead")
         offsets = np.concatenate([[0], np.cumsum([Y.shape[0] for Y in Ys])[:-1]]).astype(np.int64)
-        prob = cls(model=model, priors=pr, mode=int(mode), Ys=Ys, robust=robust, p_idx=p_idx,
+        if rotations == "manifold":
+            starts = model.x_start[model.joint == 4]
+            rot_p, rot_w = rotation_triplets(p_idx, starts), rotation_triplets(w_idx, starts)
+        else:
+            rot_p, rot_w = np.zeros(0, np.int64), np.zeros(0, np.int64)
+        prob = cls(model=model, priors=pr, mode=int(mode), Ys=Ys, robust=robust,
+                   rotations=rotations, rot_p=rot_p, rot_w=rot_w, p_idx=p_idx,
                    w_idx=w_idx, offsets=offsets, Lw_inv=Lw_inv, Lc_inv=Lc_inv, K=K, LQ_inv=LQ_inv,
                    x0=pr.x0.copy())
         prob._whiten = [prob._measurement_whitening(Y) for Y in Ys]
@@ -208,8 +231,8 @@ class GraphProblem:
         return self.offsets[trial] + np.arange(self.Ys[trial].shape[0])
 
     def ordering(self) -> gtsam.Ordering:
-        """Frames in time order, trial after trial, then the constants last (DESIGN §7: constants
-        first is 60x slower; last keeps every clique small)."""
+        """Frames in time order, trial after trial, then the constants last (constants first is
+        60x slower; last keeps every clique small)."""
         o = gtsam.Ordering()
         if self.nPa:
             for i in range(self.n_trials):
@@ -267,9 +290,52 @@ class GraphProblem:
     def retract(self, Xp_list: list[np.ndarray], w: np.ndarray, dX: list[np.ndarray],
                 dw: np.ndarray, scale: float = 1.0) -> tuple[list[np.ndarray], np.ndarray]:
         """The state after a step: ``X ⊕ s·dX`` per trial and ``w ⊕ s·dw``. Every solver moves
-        the state through this one function (today plain addition)."""
-        Xn = [x + scale * d for x, d in zip(Xp_list, dX)]
-        return Xn, w + scale * dw
+        the state through this one function: addition, and on manifold rotation triplets
+        ``Log(Exp(v) Exp(s·δ))`` (:func:`..manifold.state_retract`)."""
+        if self.rot_p.size:
+            Xn = [state_retract(x, scale * d, self.rot_p) for x, d in zip(Xp_list, dX)]
+        else:
+            Xn = [x + scale * d for x, d in zip(Xp_list, dX)]
+        wn = state_retract(w, scale * dw, self.rot_w) if self.rot_w.size else w + scale * dw
+        return Xn, wn
+
+    def retract_frame(self, x: np.ndarray, dx: np.ndarray) -> np.ndarray:
+        """``x ⊕ dx`` for frame variables (nPa,) or (T, nPa)."""
+        return state_retract(x, dx, self.rot_p) if self.rot_p.size else x + dx
+
+    def retract_w(self, w: np.ndarray, dw: np.ndarray) -> np.ndarray:
+        """``w ⊕ dw`` for the constants (nWa,)."""
+        return state_retract(w, dw, self.rot_w) if self.rot_w.size else w + dw
+
+    def minus_p(self, X: np.ndarray, X_ref: np.ndarray) -> np.ndarray:
+        """``X ⊖ X_ref`` for frame variables (..., nPa)."""
+        return state_minus(X, X_ref, self.rot_p) if self.rot_p.size else X - X_ref
+
+    def minus_w(self, w: np.ndarray, w_ref: np.ndarray) -> np.ndarray:
+        """``w ⊖ w_ref`` for the constants (nWa,)."""
+        return state_minus(w, w_ref, self.rot_w) if self.rot_w.size else w - w_ref
+
+    def minus_jacobians_p(self, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(∂d/∂δ_X, ∂d/∂δ_ref)`` (..., nPa, nPa) of ``d = X ⊖ X_ref`` (:mod:`..manifold`)."""
+        return state_minus_jacobians(d, self.rot_p)
+
+    def minus_jacobians_w(self, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(∂d/∂δ_w, ∂d/∂δ_ref)`` (nWa, nWa) of ``d = w ⊖ w_ref``."""
+        return state_minus_jacobians(d, self.rot_w)
+
+    def brownian(self, Xp: np.ndarray, jacobian: bool = False):
+        """Whitened Brownian residuals ``e_k = L_Q⁻¹ (X_{k+1} ⊖ X_k)`` (T-1, nPa) of frames
+        ``Xp`` (T, nPa), and with ``jacobian`` the blocks ``(A_prev, A_next)`` (T-1, nPa, nPa)
+        on (δX_k, δX_{k+1}) (``-L_Q⁻¹`` and ``L_Q⁻¹`` without manifold rotations)."""
+        d = self.minus_p(Xp[1:], Xp[:-1])
+        e = d @ self.LQ_inv.T
+        if not jacobian:
+            return e
+        n = d.shape[0]
+        if not self.rot_p.size:
+            return e, np.broadcast_to(-self.LQ_inv, (n,) + self.LQ_inv.shape), np.broadcast_to(self.LQ_inv, (n,) + self.LQ_inv.shape)
+        Dn, Dp = self.minus_jacobians_p(d)
+        return e, self.LQ_inv @ Dp, self.LQ_inv @ Dn
 
     # ------------------------------------------------------------------ evaluation
     def evaluate(self, trial: int, Xp: np.ndarray, w: np.ndarray, jacobian: bool = True) -> Linearization:
@@ -286,7 +352,7 @@ class GraphProblem:
         unless ``robust=False``, and Jacobians ``A = ∂e/∂X`` (T, nR, nPa), ``B = ∂e/∂W``
         (T, nR, nWa) of frames ``Y``."""
         m = self.model
-        k = kernel_arrays(m)
+        k = kernel_arrays(m, self.rotations)
         X = self.full_states(Xp, w)
         if jacobian:
             # Jacobian columns of the estimated entries only (in state order); the inactive
@@ -332,11 +398,25 @@ class GraphProblem:
         return Linearization(e, A, B, weights, pred, r)
 
     def prior_terms(self, Xp_first: np.ndarray, w: np.ndarray):
-        """Whitened prior residuals: (e_w (nWa,), e_c (nPa,)) at the trial's first frame."""
-        dw = w - self.x0[self.w_idx]
+        """Whitened prior residuals: ``e_w = L_w⁻¹ (W ⊖ x0_w)`` (nWa,) and
+        ``e_c = L_c⁻¹ (X_1 ⊖ x0_p - K (W ⊖ x0_w))`` (nPa,) at the trial's first frame."""
+        dw = self.minus_w(w, self.x0[self.w_idx])
         e_w = self.Lw_inv @ dw
-        e_c = self.Lc_inv @ (Xp_first - self.x0[self.p_idx] - self.K @ dw) if self.nPa else np.zeros(0)
+        e_c = (self.Lc_inv @ (self.minus_p(Xp_first, self.x0[self.p_idx]) - self.K @ dw)
+               if self.nPa else np.zeros(0))
         return e_w, e_c
+
+    def prior_jacobians(self, Xp_first: np.ndarray, w: np.ndarray):
+        """Jacobians of :meth:`prior_terms` with respect to the local perturbations:
+        ``(∂e_w/∂δW (nWa, nWa), ∂e_c/∂δX_1 (nPa, nPa), ∂e_c/∂δW (nPa, nWa))``."""
+        Dw = self.minus_jacobians_w(self.minus_w(w, self.x0[self.w_idx]))[0] if self.rot_w.size else None
+        Dp = (self.minus_jacobians_p(self.minus_p(Xp_first, self.x0[self.p_idx]))[0]
+              if self.rot_p.size and self.nPa else None)
+        Jw = self.Lw_inv if Dw is None else self.Lw_inv @ Dw
+        Jcp = self.Lc_inv if Dp is None else self.Lc_inv @ Dp
+        LcK = self.Lc_inv @ self.K
+        Jcw = -LcK if Dw is None else -LcK @ Dw
+        return Jw, Jcp, Jcw
 
     def objective_terms(self, Xp_list: list[np.ndarray], w: np.ndarray) -> dict[str, float]:
         """The objective's parts: ``prior``, ``motion`` (Brownian) and ``measurement``, each ½‖e‖²
@@ -349,7 +429,7 @@ class GraphProblem:
             if self.nPa:
                 _, e_c = self.prior_terms(Xp[0], w)
                 out["prior"] += 0.5 * float(e_c @ e_c)
-                d = np.diff(Xp, axis=0) @ self.LQ_inv.T
+                d = self.brownian(Xp)
                 out["motion"] += 0.5 * float(np.sum(d**2))
             lin = self.evaluate(i, Xp, w, jacobian=False)
             if self.robust is None or m.n_sensors == 0:
@@ -370,7 +450,7 @@ class GraphProblem:
         lin = self.evaluate(trial, Xp, w, jacobian=False)
         c = 0.5 * np.sum(lin.e_meas**2, axis=1)
         if self.nPa:
-            d = np.diff(Xp, axis=0) @ self.LQ_inv.T
+            d = self.brownian(Xp)
             c[1:] += 0.5 * np.sum(d**2, axis=1)
         e_w, e_c = self.prior_terms(Xp[0] if self.nPa else np.zeros(0), w)
         c[0] += 0.5 * float(e_c @ e_c) + (0.5 * float(e_w @ e_w) if trial == 0 else 0.0)
@@ -382,7 +462,8 @@ class GraphProblem:
         if not self.nWa:
             return None
         e_w, _ = self.prior_terms(np.zeros(self.nPa), w)
-        return gtsam.JacobianFactor(W_KEY, self.Lw_inv, -e_w, gtsam.noiseModel.Unit.Create(self.nWa))
+        Jw = self.prior_jacobians(np.zeros(self.nPa), w)[0]
+        return gtsam.JacobianFactor(W_KEY, np.ascontiguousarray(Jw), -e_w, gtsam.noiseModel.Unit.Create(self.nWa))
 
     def frame_factors(self, trial: int, Xp: np.ndarray, w: np.ndarray, start: int, stop: int) -> list:
         """``JacobianFactor`` s of frames ``start .. stop-1`` of a trial, linearised at (Xp, w).
@@ -405,22 +486,25 @@ class GraphProblem:
         out = []
         b_meas = -lin.e_meas
         first = max(start, 1)
-        b_brown = -((Xp[first:stop] - Xp[first - 1:stop - 1]) @ self.LQ_inv.T)  # frames first..stop-1
+        # frames first..stop-1
+        e_brown, A_prev, A_next = self.brownian(Xp[first - 1:stop], jacobian=True)
+        b_brown = -e_brown
         unit_b = gtsam.noiseModel.Unit.Create(npa)
-        mLQ = -self.LQ_inv
         if start == 0:
             _, e_c = self.prior_terms(Xp[0], w)
-            A0 = np.vstack([self.Lc_inv, lin.A_meas[0]])
+            _, Jcp, Jcw = self.prior_jacobians(Xp[0], w)
+            A0 = np.vstack([Jcp, lin.A_meas[0]])
             b0 = np.concatenate([-e_c, b_meas[0]])
             unit0 = gtsam.noiseModel.Unit.Create(npa + nR)
             if nwa:
-                B0 = np.vstack([-self.Lc_inv @ self.K, lin.B_meas[0]])
+                B0 = np.vstack([Jcw, lin.B_meas[0]])
                 out.append(gtsam.JacobianFactor(int(keys[0]), A0, W_KEY, B0, b0, unit0))
             else:
                 out.append(gtsam.JacobianFactor(int(keys[0]), A0, b0, unit0))
         for t in range(first, stop):
             i = t - start
-            out.append(gtsam.JacobianFactor(int(keys[t - 1]), mLQ, int(keys[t]), self.LQ_inv,
+            out.append(gtsam.JacobianFactor(int(keys[t - 1]), np.ascontiguousarray(A_prev[t - first]),
+                                            int(keys[t]), np.ascontiguousarray(A_next[t - first]),
                                             b_brown[t - first], unit_b))
             if nwa:
                 out.append(gtsam.JacobianFactor(int(keys[t]), lin.A_meas[i], W_KEY, lin.B_meas[i], b_meas[i], unit_m))
@@ -443,8 +527,8 @@ class GraphProblem:
 
 
 def _observed_rows(model: KinematicModel, Y: np.ndarray) -> np.ndarray:
-    """(T, nR) rows observed in each frame: the NaN pattern of the residual (DESIGN §3), which
-    depends on the measurements only."""
+    """(T, nR) rows observed in each frame: the NaN pattern of the residual (the missing-data
+    rule of :mod:`..residuals`), which depends on the measurements only."""
     k = kernel_arrays(model)
     X = np.tile(np.zeros(model.nX), (1, 1))
     # the NaN pattern of r depends on y only, so any finite state gives it
@@ -463,6 +547,13 @@ def build_nonlinear_graph(problem: GraphProblem, Xp_list: list[np.ndarray], w: n
     robust noise model), Brownian and prior factors as in the module docstring. Useful for
     extending the model with factors of your own and for checking the bulk linearisation;
     solving it with GTSAM's nonlinear optimizers works but pays a Python callback per factor.
+
+    Manifold rotations: the values are the state vectors themselves (GTSAM ``Vector`` values,
+    whose retraction is addition), so every factor's Jacobian here is with respect to the chart
+    coordinates: ``H_chart = H_local · T(x)`` with ``T(x)`` the identity and ``J_r(v)`` blocks on
+    the rotation triplets (``Exp(v + dv) ≈ Exp(v) Exp(J_r(v) dv)``). The residuals are the
+    problem's, so GTSAM's optimizers reach the same minimum; its linearisation is the bulk one in
+    the coordinates ``δ = T(x) dx`` (``tests/test_graph_factors.py`` checks ``H = Tᵀ H_bulk T``).
     """
     m = problem.model
     npa, nwa = problem.nPa, problem.nWa
@@ -470,21 +561,20 @@ def build_nonlinear_graph(problem: GraphProblem, Xp_list: list[np.ndarray], w: n
     vals = gtsam.Values()
     if nwa:
         vals.insert(W_KEY, np.asarray(w, float))
-    x0w = problem.x0[problem.w_idx]
-    x0p = problem.x0[problem.p_idx]
-    Lc, K, LQ = problem.Lc_inv, problem.K, problem.LQ_inv
 
     def _check(H, shapes):
         for h, s in zip(H, shapes):
             assert h.shape == s, f"Jacobian shape {h.shape}, expected {s}"  # GTSAM would not check
 
-    if nwa:
-        Lw = problem.Lw_inv
+    Tp = lambda x: chart_jacobian(x, problem.rot_p)
+    Tw = lambda x: chart_jacobian(x, problem.rot_w)
 
+    if nwa:
         def prior_w(this, v, H):
-            e = Lw @ (v.atVector(W_KEY) - x0w)
+            wv = v.atVector(W_KEY)
+            e, _ = problem.prior_terms(np.zeros(npa), wv)
             if H is not None:
-                H[0] = Lw.copy()
+                H[0] = problem.prior_jacobians(np.zeros(npa), wv)[0] @ Tw(wv)
                 _check(H, [(nwa, nwa)])
             return e
 
@@ -497,29 +587,32 @@ def build_nonlinear_graph(problem: GraphProblem, Xp_list: list[np.ndarray], w: n
         if npa:
             if nwa:
                 def prior_c(this, v, H, k0=keys[0]):
-                    dw = v.atVector(W_KEY) - x0w
-                    e = Lc @ (v.atVector(k0) - x0p - K @ dw)
+                    xv, wv = v.atVector(k0), v.atVector(W_KEY)
+                    _, e = problem.prior_terms(xv, wv)
                     if H is not None:
-                        H[0] = Lc.copy()
-                        H[1] = -Lc @ K
+                        _, Jcp, Jcw = problem.prior_jacobians(xv, wv)
+                        H[0] = Jcp @ Tp(xv)
+                        H[1] = Jcw @ Tw(wv)
                         _check(H, [(npa, npa), (npa, nwa)])
                     return e
                 g.add(gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(npa), [keys[0], W_KEY], prior_c))
             else:
                 def prior_c1(this, v, H, k0=keys[0]):
-                    e = Lc @ (v.atVector(k0) - x0p)
+                    xv = v.atVector(k0)
+                    _, e = problem.prior_terms(xv, np.zeros(0))
                     if H is not None:
-                        H[0] = Lc.copy()
+                        H[0] = problem.prior_jacobians(xv, np.zeros(0))[1] @ Tp(xv)
                     return e
                 g.add(gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(npa), [keys[0]], prior_c1))
             for a, b in zip(keys[:-1], keys[1:]):
                 def brown(this, v, H, a=a, b=b):
-                    e = LQ @ (v.atVector(b) - v.atVector(a))
+                    xa, xb = v.atVector(a), v.atVector(b)
+                    e, Aa, Ab = problem.brownian(np.vstack([xa, xb]), jacobian=True)
                     if H is not None:
-                        H[0] = -LQ
-                        H[1] = LQ.copy()
+                        H[0] = Aa[0] @ Tp(xa)
+                        H[1] = Ab[0] @ Tp(xb)
                         _check(H, [(npa, npa), (npa, npa)])
-                    return e
+                    return e[0]
                 g.add(gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(npa), [a, b], brown))
         for t, k in enumerate(keys):
             sensors = range(m.n_sensors) if (problem.robust is not None and robust_noise) else [None]
@@ -535,10 +628,10 @@ def build_nonlinear_graph(problem: GraphProblem, Xp_list: list[np.ndarray], w: n
                     if H is not None:
                         j = 0
                         if npa:
-                            H[j] = lin.A_meas[0, rows]
+                            H[j] = lin.A_meas[0, rows] @ Tp(xp[0])
                             j += 1
                         if nwa:
-                            H[j] = lin.B_meas[0, rows]
+                            H[j] = lin.B_meas[0, rows] @ Tw(wv)
                         _check(H, [(e.size, npa)] * (1 if npa else 0) + [(e.size, nwa)] * (1 if nwa else 0))
                     return e
 
@@ -552,6 +645,15 @@ def build_nonlinear_graph(problem: GraphProblem, Xp_list: list[np.ndarray], w: n
                     noise = gtsam.noiseModel.Robust.Create(est, noise)
                 g.add(gtsam.CustomFactor(noise, fk, meas))
     return g, vals
+
+
+def chart_jacobian(x: np.ndarray, rot: np.ndarray) -> np.ndarray:
+    """``T(x) = ∂δ/∂x`` (n, n) of the chart: identity with ``J_r(v)`` blocks on the rotation
+    triplets at positions ``rot`` (``Exp(v + dv) ≈ Exp(v) Exp(J_r(v) dv)``)."""
+    T = np.eye(x.size)
+    for i in rot:
+        T[i:i + 3, i:i + 3] = right_jacobian(x[i:i + 3])
+    return T
 
 
 def _single_frame(problem: GraphProblem, trial: int, t: int, xp: np.ndarray, w: np.ndarray) -> Linearization:

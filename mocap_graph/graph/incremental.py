@@ -2,7 +2,7 @@
 smoothed result — at a cost per frame that does not grow with the length of the sequence.
 
 Full iSAM2 with the constants touching every frame re-eliminates a clique holding ``W`` at
-every update and slows down as the trial grows (DESIGN §7). This solver is the equivalent
+every update and slows down as the trial grows. This solver is the equivalent
 fixed-lag form that keeps ``W``:
 
 - a *window* of the last ``lag + 1`` frames and the constants is solved by Gauss-Newton on the
@@ -26,6 +26,12 @@ With ``lag = 0`` (the default) each frame is marginalised as soon as the next on
 original's Gauss-Newton filter (``estimate``) in factor-graph form, with its line search and
 stopping rule, and with the prior of each frame centred on the previous estimate as the
 original does. Larger lags relinearise the recent frames as well (a fixed-lag smoother).
+
+Manifold rotations (``IncrementalConfig(rotations="manifold")``): the window's factors are the
+problem's (:class:`.factors.GraphProblem`: ``⊖`` differences, local Jacobians, steps by
+retraction), and a marginalised prior ``e = Σ_i A_i (v_i ⊖ lin_i) - b`` keeps its linearisation
+points, its Jacobian ``A_i J_r⁻¹(v_i ⊖ lin_i)`` on the rotation triplets. The backward pass
+retracts each frame's kept linearisation point by its back-substituted step.
 """
 
 from __future__ import annotations
@@ -40,6 +46,7 @@ import scipy.linalg
 
 from .._threads import single_threaded_blas
 from ..errors import DataShapeError, OptionError
+from ..kinematics import check_rotations
 from ..model import KinematicModel
 from ..priors import Priors
 from ..residuals import check_measurements
@@ -67,7 +74,8 @@ class IncrementalConfig:
     ``step_factor`` (0.1) backtracking factor, ``min_step`` (1e-10) where the line search gives
     up; ``polish_iterations`` (0): batch Gauss-Newton iterations run by
     :meth:`IncrementalSolver.finish` from the backward pass; ``progress``: print progress to
-    stderr every this many frames (0: never).
+    stderr every this many frames (0: never); ``rotations``: ``"manifold"`` or ``"additive"``
+    (rotation joints on SO(3) or the seed's rotation vector, :mod:`.factors`).
     """
 
     lag: int = 0
@@ -77,8 +85,10 @@ class IncrementalConfig:
     min_step: float = 1e-10
     polish_iterations: int = 0
     progress: int = 0
+    rotations: str = "additive"
 
     def __post_init__(self) -> None:
+        check_rotations(self.rotations)
         if self.lag < 0:
             raise OptionError(f"lag must be >= 0, got {self.lag}")
         if self.max_iter < 1:
@@ -89,18 +99,36 @@ class IncrementalConfig:
 
 @dataclass(eq=False)
 class _PriorFactor:
-    """``e = Σ_i A_i (v_i - lin_i) - b`` on keys (absolute form, so it survives relinearisation)."""
+    """``e = Σ_i A_i (v_i ⊖ lin_i) - b`` on keys (absolute form, so it survives relinearisation);
+    ``⊖`` is the problem's (subtraction without manifold rotations)."""
 
     keys: tuple[int, ...]
     A: tuple[np.ndarray, ...]
     lin: tuple[np.ndarray, ...]
     b: np.ndarray
 
-    def error(self, values: dict[int, np.ndarray]) -> np.ndarray:
+    def error(self, problem: GraphProblem, values: dict[int, np.ndarray]) -> np.ndarray:
         e = -self.b.copy()
         for k, A, l0 in zip(self.keys, self.A, self.lin):
-            e += A @ (values[k] - l0)
+            e += A @ _minus(problem, k, values[k], l0)
         return e
+
+    def jacobians(self, problem: GraphProblem, values: dict[int, np.ndarray]) -> list[np.ndarray]:
+        """``∂e/∂δv_i = A_i D_i`` with ``D_i = ∂(v_i ⊖ lin_i)/∂δv_i``."""
+        out = []
+        for k, A, l0 in zip(self.keys, self.A, self.lin):
+            rot = problem.rot_w if k == W_KEY else problem.rot_p
+            if rot.size:
+                d = _minus(problem, k, values[k], l0)
+                D = problem.minus_jacobians_w(d)[0] if k == W_KEY else problem.minus_jacobians_p(d)[0]
+                out.append(A @ D)
+            else:
+                out.append(A)
+        return out
+
+
+def _minus(problem: GraphProblem, key: int, v: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    return problem.minus_w(v, ref) if key == W_KEY else problem.minus_p(v, ref)
 
 
 @dataclass(frozen=True, eq=False)
@@ -126,7 +154,8 @@ class IncrementalSolver:
                  config: IncrementalConfig | None = None) -> None:
         self.config = config or IncrementalConfig()
         dummy = np.full((1, model.nY), np.nan)
-        self.problem = GraphProblem.create(model, [dummy], priors, mode=mode)
+        self.problem = GraphProblem.create(model, [dummy], priors, mode=mode,
+                                           rotations=self.config.rotations)
         p = self.problem
         self.model = model
         self.npa, self.nwa = p.nPa, p.nWa
@@ -177,10 +206,10 @@ class IncrementalSolver:
         lin, Xp = self._window_terms(Xw, w, False)
         F = 0.5 * float(np.sum(lin.e_meas**2))
         if self.npa and len(Xw) > 1:
-            F += 0.5 * float(np.sum((np.diff(Xp, axis=0) @ self.problem.LQ_inv.T) ** 2))
+            F += 0.5 * float(np.sum(self.problem.brownian(Xp) ** 2))
         vals = self._values(Xw, w)
         for pf in self._priors:
-            e = pf.error(vals)
+            e = pf.error(self.problem, vals)
             F += 0.5 * float(e @ e)
         return F
 
@@ -189,8 +218,10 @@ class IncrementalSolver:
         g = gtsam.GaussianFactorGraph()
         vals = self._values(Xw, w)
         for pf in self._priors:
-            e = pf.error(vals)
-            g.add(_jacobian_factor(list(pf.keys), list(pf.A), -e))
+            e = pf.error(p, vals)
+            g.add(_jacobian_factor(list(pf.keys), pf.jacobians(p, vals), -e))
+        if self.npa and len(Xw) > 1:
+            e_b, A_prev, A_next = p.brownian(np.array(Xw).reshape(len(Xw), self.npa), jacobian=True)
         for i, k in enumerate(self._keys):
             keys, blocks = [], []
             if self.npa:
@@ -201,8 +232,7 @@ class IncrementalSolver:
                 blocks.append(lin.B_meas[i])
             g.add(_jacobian_factor(keys, blocks, -lin.e_meas[i]))
             if self.npa and i > 0:
-                e_b = p.LQ_inv @ (Xw[i] - Xw[i - 1])
-                g.add(_jacobian_factor([self._keys[i - 1], k], [-p.LQ_inv, p.LQ_inv], -e_b))
+                g.add(_jacobian_factor([self._keys[i - 1], k], [A_prev[i - 1], A_next[i - 1]], -e_b[i - 1]))
         return g
 
     def _ordering(self) -> gtsam.Ordering:
@@ -273,8 +303,7 @@ class IncrementalSolver:
             dw = delta.at(W_KEY) if self.nwa else np.zeros(0)
             s, ok = 1.0, False
             while s >= cfg.min_step:
-                Xn = [x + s * d for x, d in zip(Xw, dX)]
-                wn = w + s * dw
+                Xn, wn = p.retract(Xw, w, dX, dw, s)
                 Fn = self._objective(Xn, wn)
                 if Fn < F:
                     ok = True
@@ -342,11 +371,11 @@ class IncrementalSolver:
         keep: list[_PriorFactor] = []
         for pf in self._priors:  # every prior touches X_j or W: fold them all into one
             M = np.zeros((pf.b.size, ncol))
-            for k, A in zip(pf.keys, pf.A):
+            for k, A in zip(pf.keys, pf.jacobians(p, vals)):
                 c0, n = cols[k]
                 M[:, c0:c0 + n] += A
             rows.append(M)
-            rhs.append(-pf.error(vals))
+            rhs.append(-pf.error(p, vals))
         # the oldest frame's measurement rows
         Y = self._Yw[0][None, :]
         lin = p.evaluate_block(Y, self._Ww[0], self._Xw[0][None, :].reshape(1, npa), self._w, True)
@@ -359,11 +388,12 @@ class IncrementalSolver:
         rows.append(M)
         rhs.append(-lin.e_meas[0])
         if has_next:
+            e_b, A_prev, A_next = p.brownian(np.vstack([self._Xw[0], self._Xw[1]]), jacobian=True)
             M = np.zeros((npa, ncol))
-            M[:, 0:npa] = -p.LQ_inv
-            M[:, npa:2 * npa] = p.LQ_inv
+            M[:, 0:npa] = A_prev[0]
+            M[:, npa:2 * npa] = A_next[0]
             rows.append(M)
-            rhs.append(-(p.LQ_inv @ (self._Xw[1] - self._Xw[0])))
+            rhs.append(-e_b[0])
         Ab = np.hstack([np.vstack(rows), np.concatenate(rhs)[:, None]])
         Rf = scipy.linalg.qr(Ab, mode="r", check_finite=False)[0]
         if Rf.shape[0] < ncol + 1:  # fewer rows than unknowns: pad (zero information)
@@ -441,20 +471,22 @@ class IncrementalSolver:
             rhs = c.d.copy()
             for sk, S in zip(c.sep, c.S):
                 if sk == W_KEY:
-                    rhs -= S @ (w - wl)
+                    rhs -= S @ p.minus_w(w, wl)
                 else:
-                    rhs -= S @ (Xp[sk] - xn)
-            Xp[c.key] = xj + np.linalg.solve(c.R, rhs)
+                    rhs -= S @ p.minus_p(Xp[sk], xn)
+            Xp[c.key] = p.retract_frame(xj, np.linalg.solve(c.R, rhs))
         Y = np.array(self._Y_all)
         filtered = Estimate(model=m, method="incremental (filtered)", X=np.array(self._fX), Err=np.array(self._fErr),
                             residual=np.array(self._fres), prediction=np.array(self._fpred),
                             cost=np.array(self._fcost), S_last=self._S_last, iterations=np.array(self._iters),
-                            info={"mode": p.mode, "lag": self.config.lag})
-        full = GraphProblem.create(m, [Y], p.priors, mode=p.mode)
+                            info={"mode": p.mode, "lag": self.config.lag,
+                                      "rotations": p.rotations})
+        full = GraphProblem.create(m, [Y], p.priors, mode=p.mode, rotations=p.rotations)
         if self.config.polish_iterations > 0:
             from .smoother import SmootherConfig, solve_problem
 
-            res = solve_problem(full, SmootherConfig(max_iter=self.config.polish_iterations),
+            res = solve_problem(full, SmootherConfig(max_iter=self.config.polish_iterations,
+                                                     rotations=p.rotations),
                                 X_init=[full.full_states(Xp, w)], w_init=w)
             smoothed = res.estimates[0]
             W, Wc = res.W, res.W_covariance
@@ -476,7 +508,8 @@ class IncrementalSolver:
             smoothed = Estimate(model=m, method="incremental (smoothed)", X=full.full_states(Xp, w),
                                 Err=np.sqrt(np.maximum(var, 0.0)), residual=ev.residual,
                                 prediction=ev.prediction, cost=full.per_frame_cost(0, Xp, w),
-                                S_last=S_last, info={"mode": p.mode, "lag": self.config.lag})
+                                S_last=S_last, info={"mode": p.mode, "lag": self.config.lag,
+                                      "rotations": p.rotations})
             W = w
             Wc = Sig_W if self.nwa else np.zeros((0, 0))
         return IncrementalResult(filtered, smoothed, np.array(self._secs), np.array(self._iters), W, Wc)
