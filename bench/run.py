@@ -17,7 +17,8 @@ Problems (``PROBLEMS``):
   39 markers) at T = 1 000, 10 000 frames, the trial of ``bench_peers.py`` (100 Hz, 2 mm noise),
   mode 1 (coordinates estimated, the 186 constants known);
 - ``example1``, ``example2``: the original's examples 1 and 2 (reference inputs), filters only,
-  to set against the original's Octave timings (DESIGN §8).
+  to set against the original's Octave timings (docs/method.md, 'Reference outputs and timings of
+  the original').
 
 Estimators: ``ekf`` (:func:`mocap_graph.extended_kalman_filter`, the seed's ``estimate_ekf``),
 ``gn`` (:func:`mocap_graph.gauss_newton_filter`, ``estimate``), ``incremental``
@@ -36,7 +37,7 @@ themselves); ``OPENBLAS_CORETYPE`` and friends are reported, never changed.
 
 The peers (biorbd's EKF, OpenSim's IK; optional extra ``compare``) run through
 ``bench_peers.py`` in a child process of the same run; a peer that is not installed is
-reported as skipped, with the reason. The original's Octave timings (DESIGN §8) are reference
+reported as skipped, with the reason. The original's Octave timings (docs/method.md) are reference
 rows. Writes JSON (``--out``) and a Markdown table (``--markdown``, default next to the JSON).
 """
 
@@ -59,7 +60,8 @@ ESTIMATORS = ("ekf", "gn", "incremental", "smoother")
 ESTIMATOR_NAMES = {"ekf": "estimate_ekf (EKF)", "gn": "estimate (Gauss-Newton filter)",
                    "incremental": "incremental solver", "smoother": "batch smoother + marginals"}
 
-#: The original toolbox under GNU Octave 7.3 on this kind of machine (DESIGN §8).
+#: The original toolbox under GNU Octave 7.3 on this kind of machine (docs/method.md, 'Reference
+#: outputs and timings of the original').
 OCTAVE_REFERENCE = [
     dict(problem="hand", frames=1000, estimator="gn", seconds=160.0),
     dict(problem="hand", frames=1000, estimator="ekf", seconds=47.0),
@@ -400,7 +402,7 @@ def markdown(report: dict) -> str:
         note = o.get("note", f"{o['seconds']:g} s")
         lines.append(f"| {o['problem']} | {o['frames']} | original toolbox, Octave 7.3: "
                      f"{ESTIMATOR_NAMES[o['estimator']]} | {o['frames'] / o['seconds']:.1f} | "
-                     f"{1e3 * o['seconds'] / o['frames']:.0f} | | | {note} (DESIGN §8) |")
+                     f"{1e3 * o['seconds'] / o['frames']:.0f} | | | {note} (docs/method.md) |")
     peers = report.get("peers")
     if peers:
         lines += ["", "Peers (bench_peers.py, same run): one synthetic gait2354 trial, "
@@ -477,7 +479,7 @@ def main(argv=None) -> dict:
             rows.append(res)
     for o in OCTAVE_REFERENCE:
         print(f"{o['problem']:<16} {o['frames']:>6} {'Octave: ' + ESTIMATOR_NAMES[o['estimator']]:<28} "
-              f"{o['frames'] / o['seconds']:>10,.1f} {1e3 * o['seconds'] / o['frames']:>9.1f}  (DESIGN §8)")
+              f"{o['frames'] / o['seconds']:>10,.1f} {1e3 * o['seconds'] / o['frames']:>9.1f}  (docs/method.md)")
     peers = None
     if not args.no_peers:
         frames = args.peer_frames or (50 if args.quick else 1000)

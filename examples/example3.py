@@ -100,7 +100,8 @@ def main(argv=None) -> dict:
     for k, d in enumerate(rep.weakest[:2]):
         print(f"  {k + 1}. {d}")
     print("(each distal phalanx carries one marker: its offset about the distal hinge trades off\n"
-          " against that hinge's zero, so those offsets and angles are not determined; DESIGN §6)")
+          " against that hinge's zero, so those offsets and angles are not determined;\n"
+          " docs/method.md, 'Differences from the original')")
 
     # 5. Plots: filter vs smoother, and the residuals of the smoother.
     try:

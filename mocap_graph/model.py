@@ -40,7 +40,7 @@ __all__ = [
 
 
 class JointType(IntEnum):
-    """Joint codes of the seed (DESIGN §1)."""
+    """Joint codes of the seed (docs/method.md, 'Joints'; docs/model-format.md)."""
 
     ROOT = 0
     SLIDE = 1  #: 1 parameter: distance along the parent's axis
@@ -65,7 +65,7 @@ class Category(IntEnum):
     CONSTANT = 2
 
 
-#: ``mode`` bit masks: which categories are estimated (DESIGN §2).
+#: ``mode`` bit masks: which categories are estimated (docs/method.md, 'Mode').
 MODE_TIME_VARYING = 1
 MODE_CONSTANT = 2
 MODE_BOTH = 3

@@ -1,7 +1,7 @@
 """Priors and noise: the initial covariance ``S0``, the Brownian-motion covariance ``R`` and the
 measurement noise ``V``.
 
-The seed's compressed description (DESIGN §4), ``prepare(segment, mode, dt, datS, datR, datV,
+The seed's compressed description (docs/priors.md), ``prepare(segment, mode, dt, datS, datR, datV,
 ratio)``:
 
 - ``datS``, ``datR`` are **[constant, time-varying]** positional standard deviations (the first

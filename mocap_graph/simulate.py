@@ -4,7 +4,7 @@ Motion, as in the original's examples: white Gaussian noise through a zero-phase
 Butterworth low-pass (``scipy.signal.butter`` + ``filtfilt``), rescaled to the requested standard
 deviation, added to a base state. Constants stay at their base value.
 
-Measurements (DESIGN §3 layout), from the noise-free predictions ``y0 = h(x)``:
+Measurements (layout: docs/method.md, 'Layouts'), from the noise-free predictions ``y0 = h(x)``:
 
 - position:   ``y = y0 + N(0, σ_p²)`` per component,
 - quaternion: ``y = normalise(y0 + N(0, σ_q²))`` per component,

@@ -5,7 +5,7 @@ Solve: Gauss-Newton on the factor graph of :mod:`.factors` — linearise in bulk
 GTSAM (frames in time order, constants last), back-substitute, then a backtracking line search on
 the true objective ``F`` (halving until ``F`` decreases). Stops when the relative decrease of
 ``F`` is below ``rel_tol`` or after ``max_iter`` iterations. GTSAM's own nonlinear optimizers
-would copy all values on every Python callback (about 30x slower here, DESIGN §7).
+would copy all values on every Python callback (about 30x slower here; docs/method.md, 'Factor graph').
 
 Initialisation (``init``):
 
