@@ -28,6 +28,8 @@ ROOT = Path(__file__).resolve().parents[1]
 EXAMPLES = ROOT / "examples"
 SEG1 = np.array([[0, 0, 0, 0, 0], [1, 3, 0, 3, 1], [2, 1, 2, 1, 1], [3, 3, 4, 2, 2]])
 NOISE1 = (0.05, [3, 20], [0, 5], 1.0, 10.0)
+#: The Pythonic filters configured as the original's (what compat runs): no outlier gating.
+ORIGINAL = mg.FilterConfig(gate=None, rotations="additive")
 
 
 def _example(name: str) -> dict:
@@ -276,8 +278,8 @@ def test_port_example1_matches_pythonic(ex1):
     res, png = ex1
     model, info = res["map"].model, res["info"]
     pr = Priors(res["x0"], res["S"], res["R"], res["V"])
-    gn = mg.gauss_newton_filter(model, res["Y"].T, pr, mode=1)
-    ekf = mg.extended_kalman_filter(model, res["Y"].T, pr, mode=1)
+    gn = mg.gauss_newton_filter(model, res["Y"].T, pr, mode=1, config=ORIGINAL)
+    ekf = mg.extended_kalman_filter(model, res["Y"].T, pr, mode=1, config=ORIGINAL)
     np.testing.assert_allclose(res["X"], gn.X.T, rtol=0, atol=1e-12)
     np.testing.assert_allclose(res["Err"], gn.Err.T, rtol=0, atol=1e-12)
     np.testing.assert_allclose(res["X_ekf"], ekf.X.T, rtol=0, atol=1e-12)
@@ -302,7 +304,7 @@ def test_port_example1_mode3_finds_the_tilt(tmp_path, capsys):
     assert res["x0"][2] == pytest.approx(10.3)
     assert abs(res["X"][2, -1] - 10.0) < 3 * res["Err"][2, -1] and res["Err"][2, -1] < 0.05
     pr = Priors(res["x0"], res["S"], res["R"], res["V"])
-    gn = mg.gauss_newton_filter(res["map"].model, res["Y"].T, pr, mode=3)
+    gn = mg.gauss_newton_filter(res["map"].model, res["Y"].T, pr, mode=3, config=ORIGINAL)
     np.testing.assert_allclose(res["X"], gn.X.T, rtol=0, atol=1e-12)
 
 
@@ -347,10 +349,10 @@ def test_port_example2_matches_pythonic(ex2):
     assert np.all(np.abs(np.std(E[pos], axis=1) - 0.2) < 0.03)
     # first pass = the Pythonic filter on the same data and priors
     pr = Priors(res["x0"], res["S"], res["R"], res["V"])
-    gn = mg.gauss_newton_filter(model, res["Y"].T, pr, mode=3)
+    gn = mg.gauss_newton_filter(model, res["Y"].T, pr, mode=3, config=ORIGINAL)
     np.testing.assert_allclose(res["X"], gn.X.T, rtol=0, atol=1e-12)
     np.testing.assert_allclose(res["S_T"], gn.S_last, rtol=0, atol=1e-12)
-    ekf = mg.extended_kalman_filter(model, res["Y"].T, pr, mode=3)
+    ekf = mg.extended_kalman_filter(model, res["Y"].T, pr, mode=3, config=ORIGINAL)
     np.testing.assert_allclose(res["X_ekf"], ekf.X.T, rtol=0, atol=1e-12)
     # second pass: map1 = prepare(segment, 1) is the time-varying map, started from pass 1
     assert map1.mode == 1 and np.array_equal(map1.active.astype(bool),
@@ -362,7 +364,8 @@ def test_port_example2_matches_pythonic(ex2):
     np.testing.assert_array_equal(S1[np.ix_(p, p)], res["S"][np.ix_(p, p)])
     np.testing.assert_array_equal(S1[np.ix_(w, w)], gn.S_last[np.ix_(w, w)])
     np.testing.assert_array_equal(S1[np.ix_(p, w)], gn.S_last[np.ix_(p, w)])
-    fixed = mg.gauss_newton_filter(model, res["Y"].T, Priors(x1, S1, res["R"], res["V"]), mode=1)
+    fixed = mg.gauss_newton_filter(model, res["Y"].T, Priors(x1, S1, res["R"], res["V"]), mode=1,
+                                   config=ORIGINAL)
     np.testing.assert_allclose(res["X1"], fixed.X.T, rtol=0, atol=1e-12)
     assert np.ptp(res["X1"][w][:, 1:], axis=1).max() < 1e-7      # constants stay put
     np.testing.assert_array_equal(np.flatnonzero(info.type == 1), p)
