@@ -96,13 +96,13 @@ def _lines(rng, b: bytes, how: str) -> bytes:
 
 
 def _huge(rng, b: bytes) -> bytes:
-    """Replace 1..3 numbers of the text with a huge, non-finite or malformed one."""
-    ms = list(_NUM.finditer(b))
-    if not ms:
-        return _flip(rng, b)
+    """Replace 1..3 numbers of the text (the first after random offsets) with a huge,
+    non-finite or malformed one."""
     out = b
-    for m in sorted((ms[int(rng.integers(0, len(ms)))] for _ in range(int(rng.integers(1, 4)))),
-                    key=lambda m: -m.start()):
+    for _ in range(int(rng.integers(1, 4))):
+        m = _NUM.search(out, int(rng.integers(0, len(out))))
+        if m is None:
+            continue
         out = out[:m.start()] + _HUGE[int(rng.integers(0, len(_HUGE)))] + out[m.end():]
     return out
 
@@ -145,6 +145,23 @@ def _c3d_mutation(rng, b: bytes, data_start: int, offsets: list[int]) -> bytes:
     return _garbage(rng, b[:data_start]) + b[data_start:]
 
 
+def _short_c3d(b: bytes, n_frames: int = 20) -> bytes:
+    """The real C3D cut to its first ``n_frames`` frames, header and POINT:FRAMES updated: the
+    same header and parameter section (where the crashes are) at a twentieth of the size."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as d:
+        src = Path(d) / "x.c3d"
+        src.write_bytes(b)
+        lay = check_c3d(src)
+    end = "<" if lay.processor != "MIPS" else ">"
+    out = bytearray(b[:lay.data_start + n_frames * lay.frame_bytes])
+    out[8:10] = np.array(lay.first_frame + n_frames - 1, end + "u2").tobytes()
+    at = lay.offsets["POINT:FRAMES"]
+    out[at:at + 2] = np.array(n_frames, end + "i2").tobytes()
+    return bytes(out)
+
+
 def _real_files(data_dir: Path) -> dict[str, list[Path]]:
     found: dict[str, list[Path]] = {"c3d": [], "trc": [], "mot": [], "osim": [], "markerset": []}
     for p in sorted(data_dir.rglob("*")):
@@ -173,12 +190,18 @@ def _make_cases(data_dir: Path, out: Path, kinds: tuple[str, ...], seed: int) ->
         assert srcs, f"no real {kind} file under {data_dir}"
         n = N_PER_FORMAT if kind != "markerset" else N_PER_FORMAT // 4
         model = str(files["osim"][0]) if files["osim"] else ""
+        raw = {src: src.read_bytes() for src in srcs}
+        layouts = {src: check_c3d(src) for src in srcs} if kind == "c3d" else {}
+        short = {src: _short_c3d(raw[src]) for src in srcs} if kind == "c3d" else {}
         for j in range(n):
             src = srcs[j % len(srcs)]
-            b = src.read_bytes()
+            b = raw[src]
             if kind == "c3d":
-                lay = check_c3d(src)
-                mb = _c3d_mutation(rng, b, lay.data_start, sorted(lay.offsets.values()))
+                lay = layouts[src]
+                # 1 in 8 mutates the whole real file (data-section flips, truncation at any
+                # frame); the others its 20-frame copy, whose header and parameters are the same
+                base = b if j % 8 == 0 else short[src]
+                mb = _c3d_mutation(rng, base, lay.data_start, sorted(lay.offsets.values()))
             else:
                 mb = _text_mutation(rng, b)
             p = out / f"{kind}_{j:03d}{src.suffix}"
@@ -232,6 +255,18 @@ def _fuzz(data_dir: Path, tmp_path: Path, kinds: tuple[str, ...], seed: int) -> 
     for v in verdicts.values():
         tally[v.split(" ")[0]] = tally.get(v.split(" ")[0], 0) + 1
     return tally
+
+
+def test_short_c3d_copy_is_the_real_file_cut(data_dir, tmp_path):
+    pytest.importorskip("ezc3d")
+    from mocap_graph.io import read_c3d
+
+    for src in _real_files(data_dir)["c3d"]:
+        p = tmp_path / src.name
+        p.write_bytes(_short_c3d(src.read_bytes()))
+        full, short = read_c3d(src), read_c3d(p)
+        assert short.n_frames == 20 and short.labels == full.labels
+        np.testing.assert_array_equal(short.Y, full.Y[:20])
 
 
 @pytest.mark.parametrize("kinds, seed", [(("c3d",), 11), (("trc",), 12), (("mot",), 13),

@@ -272,3 +272,78 @@ def test_biomod_matches_biorbd(data_dir, tmp_path):
         X[imp.model.time_varying_indices] += rng.normal(0, 0.5, imp.model.nP)
         mk = np.array([m.to_array() for m in bm.markers(X[ex.q_state_indices])])
         np.testing.assert_allclose(mk, _markers(imp, X)[0], atol=1e-12)
+
+
+# ----------------------------------------------------------------------------- hostile .osim cases
+from mocap_graph.errors import DataNotFoundError, FileFormatError  # noqa: E402
+
+
+def _line_of(text, needle):
+    return text[:text.index(needle)].count("\n") + 1
+
+
+@pytest.mark.parametrize("version, expect", [("4.0", None), ("40000", None), ("30000", None), ("4.0.1", None)])
+def test_osim_version_attribute_forms(tmp_path, version, expect):
+    p = _small_osim(tmp_path / "s.osim")
+    p.write_text(p.read_text().replace('Version="40000"', f'Version="{version}"'))
+    imp = import_osim(p)
+    assert imp.marker_names == ("m1", "m2", "m3")
+
+
+def test_osim_version_garbage_names_element_and_line(tmp_path):
+    p = _small_osim(tmp_path / "s.osim")
+    p.write_text(p.read_text().replace('Version="40000"', 'Version="four"'))
+    with pytest.raises(OsimFormatError, match=r"s.osim, line 2: <OpenSimDocument Version='four'>"):
+        import_osim(p)
+
+
+def test_osim_non_numeric_default_value_names_coordinate_and_line(tmp_path):
+    p = _small_osim(tmp_path / "s.osim")
+    text = p.read_text().replace("<default_value>0.4</default_value>", "<default_value>zero</default_value>")
+    p.write_text(text)
+    line = _line_of(text, "<default_value>zero")
+    with pytest.raises(OsimFormatError, match=rf"s.osim, line {line}: coordinate 'pin' <default_value>: 'zero' is not a number"):
+        import_osim(p)
+
+
+def test_osim_marker_set_missing_or_malformed_names_path(tmp_path):
+    p = _small_osim(tmp_path / "s.osim")
+    with pytest.raises(DataNotFoundError, match=r"marker set .*nope.xml does not exist"):
+        import_osim(p, marker_set=tmp_path / "nope.xml")
+    ms = tmp_path / "ms.xml"
+    ms.write_text('<?xml version="1.0"?>\n<OpenSimDocument><MarkerSet><objects>\n'
+                  '<Marker name="m1"><socket_parent_frame>/bodyset/b1</socket_parent_frame>\n'
+                  '<location>0 0 0</location></Marker>\n</objects></MarkerSet>\n')  # not closed
+    with pytest.raises(OsimFormatError, match=r"ms.xml, line 6: not valid XML"):
+        import_osim(p, marker_set=ms)
+    with pytest.raises(FileFormatError, match="is a directory"):
+        import_osim(p, marker_set=tmp_path)
+
+
+@pytest.mark.parametrize("loc", ["nan 0 0", "0 inf 0", "0 0 -1e400"])
+def test_osim_non_finite_marker_location_is_error(tmp_path, loc):
+    p = _small_osim(tmp_path / "s.osim")
+    text = p.read_text().replace("<location>0 -0.3 0.01</location>", f"<location>{loc}</location>")
+    p.write_text(text)
+    line = _line_of(text, f"<location>{loc}")
+    with pytest.raises(OsimFormatError, match=rf"line {line}: marker 'm2' location: .* is not a finite number"):
+        import_osim(p)
+
+
+def test_osim_duplicate_marker_names_both_lines(tmp_path):
+    p = _small_osim(tmp_path / "s.osim")
+    text = p.read_text().replace('<Marker name="m3">', '<Marker name="m1">')
+    p.write_text(text)
+    first, second = _line_of(text, '<Marker name="m1">'), _line_of(text, '<Marker name="m1"><socket_parent_frame>/bodyset/b3')
+    with pytest.raises(OsimFormatError, match=rf"line {second}: marker 'm1' is defined twice \(lines {first} and {second}\)"):
+        import_osim(p)
+
+
+def test_osim_xml_errors_name_line(tmp_path):
+    p = _small_osim(tmp_path / "s.osim")
+    text = p.read_text()
+    p.write_text(text.replace("</Model>", ""))
+    with pytest.raises(OsimFormatError, match=r"s.osim, line \d+: not valid XML \(mismatched tag"):
+        import_osim(p)
+    with pytest.raises(DataNotFoundError, match="nope.osim"):
+        import_osim(tmp_path / "nope.osim")

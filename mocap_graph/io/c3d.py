@@ -14,8 +14,11 @@ processor type, the expected data size against the file size). A file that fails
 :class:`~mocap_graph.errors.FileFormatError` naming the byte or parameter. If the checks find
 something they cannot rule out as harmless (:attr:`C3DLayout.risks`), ``ezc3d`` runs in a
 child process (``isolate="auto"``), so a crash there is an error here, not a dead interpreter.
-Reading in a child costs about 0.2 s more per file (interpreter start, numpy and ezc3d import),
-which is why a clean file is read in-process; ``isolate="always"`` forces the child.
+Reading in a child costs about 0.3 s more CPU per file (interpreter start, numpy and ezc3d
+import; measured on the 2.2 MB upper-limb trial, whose in-process read takes 0.1 s), and more
+wall time on a busy machine, which is why a file the checks pass is read in-process;
+``isolate="always"`` forces the child. (Fuzzing: none of 400 seeded mutations of the real
+trial that passed the checks crashed ezc3d in-process.)
 
 A file shorter than its header announces (a copy cut short) is read up to its last complete
 frame, with a :class:`~mocap_graph.errors.MocapGraphWarning` naming the frames read and
@@ -42,6 +45,7 @@ from .trc import MarkerData
 __all__ = ["read_c3d", "check_c3d", "C3DLayout"]
 
 _ISOLATE = ("auto", "always", "never")
+_CHILD_SCRIPT = Path(__file__).with_name("_c3d_child.py")  # run as a script: imports numpy and ezc3d only
 
 
 def read_c3d(path: str | Path, *, strip_prefix: bool = False, isolate: str = "auto",
@@ -84,7 +88,7 @@ def read_c3d(path: str | Path, *, strip_prefix: bool = False, isolate: str = "au
 
 def _read_in_child(path: Path, timeout: float) -> dict:
     """Run ezc3d on ``path`` in a fresh interpreter; its crash or hang becomes a FileFormatError."""
-    script = Path(__file__).with_name("_c3d_child.py")
+    script = _CHILD_SCRIPT
     fd, out = tempfile.mkstemp(suffix=".pkl", prefix="mocap_graph_c3d_")
     os.close(fd)
     try:
