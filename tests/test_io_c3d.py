@@ -174,3 +174,21 @@ def test_c3d_clean_file_reads_without_warning(data_dir):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         assert read_c3d(_real(data_dir)).n_frames == 580
+
+
+def test_c3d_all_zero_point_is_missing(tmp_path):
+    ezc3d = pytest.importorskip("ezc3d")
+    c = ezc3d.c3d()
+    c["parameters"]["POINT"]["RATE"]["value"] = [100.0]
+    c["parameters"]["POINT"]["LABELS"]["value"] = ("A", "B")
+    pts = np.ones((4, 2, 6))
+    pts[:3] = np.arange(1.0, 37.0).reshape(3, 2, 6)
+    pts[:3, 0, 2] = 0.0  # A at frame 2: all three exactly zero -> missing
+    pts[:3, 1, 3] = [0.0, 0.0, 5.0]  # B at frame 3: a real position with two zeros
+    c["data"]["points"] = pts
+    p = tmp_path / "z.c3d"
+    c.write(str(p))
+    d = read_c3d(p)
+    assert np.isnan(d.Y[2, 0:3]).all()
+    np.testing.assert_allclose(d.Y[3, 3:6], [0.0, 0.0, 5.0])
+    assert np.isfinite(np.delete(d.Y, 2, axis=0)).all()

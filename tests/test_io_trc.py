@@ -271,3 +271,8 @@ def test_mot_cells_header_and_time_are_checked(tmp_path):
         read_mot(_mot(p, ok, header="nRows=two\n"))
     with pytest.raises(FileFormatError, match=r"line 2: inDegrees must be yes or no"):
         read_mot(_mot(p, ok, header="inDegrees=maybe\n"))
+
+
+def test_mot_rate_and_units(tmp_path):
+    m = read_mot(_mot(tmp_path / "r.mot", "time\tknee\n0.0\t1\n0.01\t2\n0.02\t3\n", header="inDegrees=yes\n"))
+    assert m.rate == pytest.approx(100.0) and m.units == "deg"

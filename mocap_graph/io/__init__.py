@@ -5,7 +5,17 @@
 - :func:`read_mot` reads OpenSim ``.mot``/``.sto`` coordinates (:class:`Coordinates`);
 - :func:`import_osim` turns an ``.osim`` model into our :class:`~mocap_graph.model.KinematicModel`
   with the coordinate mapping and marker order (:class:`OsimImport`);
-- :func:`write_biomod` writes a KinematicModel as a biorbd ``.bioMod`` text model.
+- :func:`write_biomod` writes a KinematicModel as a biorbd ``.bioMod`` text model (atomically,
+  through :func:`mocap_graph.io._atomic.atomic_write`, as every writer should).
+
+Hostile input: every reader ends with a result or a :mod:`mocap_graph.errors` exception
+(:class:`FileFormatError` / :class:`OsimFormatError` naming the file and the line, byte or
+parameter; :class:`~mocap_graph.errors.DataNotFoundError` for a missing path), warns with
+:class:`~mocap_graph.errors.MocapGraphWarning` where the input is usable but suspect (a TRC's
+``NumFrames`` or a MOT's ``nRows`` that disagrees with the rows, a C3D cut short, latin-1
+text), and never lets ezc3d crash the interpreter (see :mod:`mocap_graph.io.c3d`).
+``FileFormatError`` and ``OsimFormatError`` live in :mod:`mocap_graph.errors`; the names here
+are aliases kept for old imports.
 """
 
 from .biomod import BiomodExport as BiomodExport

@@ -3,7 +3,9 @@
 ``POINT:LABELS`` (and ``LABELS2``, ``LABELS3``... when there are more than 255 points) name the
 markers; ``POINT:RATE`` and ``POINT:UNITS`` give the rate and the length unit. A point whose
 residual is negative is invalid in the C3D convention: it becomes NaN like ezc3d's own gaps;
-so does a non-finite coordinate (with a :class:`~mocap_graph.errors.MocapGraphWarning`).
+so does a point whose three coordinates are all exactly 0 (some exporters' "not seen", the same
+rule as the TRC reader) and a non-finite coordinate (with a
+:class:`~mocap_graph.errors.MocapGraphWarning`).
 Analog channels are not read here.
 
 Robustness: ``ezc3d`` is native code that can crash the interpreter or spin on a corrupt file,
@@ -140,7 +142,7 @@ def _marker_data(path: Path, raw: dict, layout: C3DLayout, strip_prefix: bool) -
     if bad.any():
         warnings.warn(f"{path}: {int(bad.any(axis=2).sum())} point samples have infinite coordinates; "
                       f"they are treated as gaps (NaN)", MocapGraphWarning, stacklevel=3)
-    xyz[np.any(~np.isfinite(xyz), axis=2)] = np.nan
+    xyz[np.any(~np.isfinite(xyz), axis=2) | np.all(xyz == 0.0, axis=2)] = np.nan
     if T < layout.n_frames_expected:
         warnings.warn(f"{path}: read {T} of the {layout.n_frames_expected} frames the header announces "
                       f"(frames {layout.first_frame}..{layout.last_frame}); the file ends early (truncated copy?)",

@@ -49,6 +49,16 @@ class Coordinates:
     in_degrees: bool
     header: dict
 
+    @property
+    def rate(self) -> float:
+        """Sampling rate (Hz) from the median time step (NaN for a single row)."""
+        return float(1.0 / np.median(np.diff(self.time))) if self.time.size > 1 else float("nan")
+
+    @property
+    def units(self) -> str:
+        """Unit of the rotational columns: ``'deg'`` or ``'rad'`` (translations are metres)."""
+        return "deg" if self.in_degrees else "rad"
+
     def column(self, name: str) -> np.ndarray:
         try:
             return self.values[:, self.names.index(name)]
