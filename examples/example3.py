@@ -14,7 +14,8 @@ ratio = 1, x0 = 0, mode 3 (joint angles, segment lengths and marker offsets all 
 
 Filter vs smoother, the calibration with standard errors, and which constants this recording
 determines. The recording is not shipped with the package: it is looked up in
-$MOCAP_GRAPH_DATA or ../shared/data (exit code 2 with a message when absent).
+$MOCAP_GRAPH_DATA or in a shared/data folder beside the repository (mocap_graph.data; README,
+"Data"), from any folder; exit code 2 with a message when absent.
 
     python examples/example3.py [--frames 1000] [--out example3.png]
 """

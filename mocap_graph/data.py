@@ -84,7 +84,7 @@ def data_root() -> Path:
     if os.environ.get(_ENV):
         how = f"{_ENV} is set, so only that folder was looked in; point it at the folder that holds "
     else:
-        how = (f"put shared/data beside the repository (<parent>/shared/data) or set {_ENV} to "
+        how = (f"Put shared/data beside the repository (<parent>/shared/data) or set {_ENV} to "
                "the folder that holds ")
     raise DataNotFoundError(
         "mocap_graph's data folder was not found; looked in: " + "; ".join(reasons)
