@@ -1,4 +1,4 @@
-"""Observability tests (DESIGN §6), identifiability and design ranking.
+"""Observability tests (docs/observability.md), identifiability and design ranking.
 
 Expected null spaces are derived independently (from the geometry or from the dense block-arrow
 matrix M), never hard-coded from a previous run.

@@ -1,7 +1,8 @@
 """Observability and identifiability of a kinematic model's parameters.
 
 - :mod:`.check`: the original toolbox's three structural tests (estimation, one-sample and full
-  system identification), exact, with every null-space direction named (DESIGN §6);
+  system identification), exact, with every null-space direction named
+  (docs/observability.md);
 - :mod:`.identifiability`: what a recording actually determines: prior against posterior
   standard deviations of the constants and the weakest directions of their information;
 - :mod:`.design`: ranking candidate extra sensors and calibration postures by how much they

@@ -1,10 +1,21 @@
-"""Linear-algebra helpers of the observability tests: null spaces with a rank tolerance and a
-canonical (run-to-run stable) basis of a subspace.
+"""Linear-algebra helpers of the observability tests: null spaces with a scale-aware rank
+tolerance and a canonical (run-to-run stable) basis of a subspace.
 
-Rank decisions are made on column-equilibrated matrices: ``A D`` with ``D = diag(1/‖a_j‖)``
-(zero columns keep scale 1). The null space is invariant under this change of variables up to
-``null(A) = D null(A D)``, but the singular values of ``A D`` no longer depend on the units of the
-parameters (millimetres against radians), so one relative tolerance fits every model.
+The rank decision rule (docs/observability.md, "The rank decision"): a matrix ``A`` (m, n) is
+judged on ``A D`` with ``D = diag(1/d_j)``, where ``d_j`` is the norm of the column of the
+*unprojected* Jacobian the column comes from (its units), and a singular value counts as zero
+when it is at most ``rank_tol · σ_ref``, ``σ_ref`` the largest singular value of the unprojected
+``J D``. For an unprojected matrix (tests 1 and 2) ``A = J`` and this is plain equilibration.
+For a projected residue (test 3: what the time-varying entries cannot compensate) the scale and
+the reference come from the unprojected constants' Jacobian, never from the residue: a residue
+that is rounding noise must stay noise, not be blown up to unit length. The null space is
+invariant under the change of variables, ``null(A) = D null(A D)``, and the singular values of
+``A D`` no longer depend on the units of the parameters (millimetres against radians), so one
+relative tolerance fits every model.
+
+A column whose norm is below ``1e-14`` of the largest (a parameter no sensor depends on) is
+scaled by the largest norm instead, so it stays (numerically) zero and comes out null; nothing is
+ever divided by a zero norm.
 """
 
 from __future__ import annotations
@@ -14,60 +25,92 @@ import numpy as np
 __all__ = [
     "batched_rank",
     "canonical_basis",
+    "column_scale",
     "largest_loading_sign",
     "null_space",
     "orthonormalize",
+    "reference_singular_value",
     "uncompensable_part",
 ]
 
+_NEGLIGIBLE_COLUMN = 1e-14
 
-def _column_scale(A: np.ndarray) -> np.ndarray:
-    """(..., n) column norms of A (..., m, n), with zero columns given scale 1."""
+
+def column_scale(A: np.ndarray) -> np.ndarray:
+    """(..., n) column norms of A (..., m, n), negligible columns (below ``1e-14`` of the
+    largest) given the largest norm (1 when every column is zero), so the scale is never 0."""
+    A = np.asarray(A, float)
     norms = np.sqrt(np.sum(A * A, axis=-2))
     if norms.size == 0:
         return norms
     big = norms.max(axis=-1, keepdims=True)
-    # numerically zero columns keep scale 1, so they stay (numerically) zero and come out null
-    return np.where(norms > 1e-14 * big, norms, 1.0)
+    fill = np.where(big > 0, big, 1.0)
+    return np.where(norms > _NEGLIGIBLE_COLUMN * big, norms, fill)
 
 
-def null_space(A: np.ndarray, rank_tol: float) -> tuple[np.ndarray, np.ndarray]:
-    """Orthonormal basis (n, k) of the null space of A (m, n) and the equilibrated singular values.
+def _singular_values(A: np.ndarray, compute_v: bool) -> tuple[np.ndarray, np.ndarray | None]:
+    """Singular values (and right vectors Vt, full when m < n) of A (m, n); a tall A goes through
+    its triangular factor first (same singular values and right vectors, much cheaper SVD)."""
+    m, n = A.shape
+    if m == 0:
+        return np.zeros(0), np.eye(n)
+    if m > 2 * n:
+        A = np.asarray(np.linalg.qr(A, mode="r"))
+    if not compute_v:
+        return np.linalg.svd(A, compute_uv=False), None
+    _, s, Vt = np.linalg.svd(A, full_matrices=m < n)
+    return s, Vt
 
-    A direction is null when its singular value of ``A D`` is at most ``rank_tol · σ_max``
-    (``σ_max`` the largest; an all-zero matrix has a null space of dimension n).
+
+def null_space(A: np.ndarray, rank_tol: float, *, scale: np.ndarray | None = None,
+               reference: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Orthonormal basis (n, k) of the null space of A (m, n) and the scaled singular values (n,).
+
+    ``scale`` (n,): the column scale ``d`` (default: A's own column norms, see
+    :func:`column_scale`); give the unprojected Jacobian's when A is a projected residue.
+    ``reference``: ``σ_ref`` (default: the largest singular value of ``A D``); give the
+    unprojected ``J D``'s with a projected A. A direction is null when its singular value of
+    ``A D`` is at most ``rank_tol · σ_ref``; with ``σ_ref = 0`` every direction is null.
     """
     A = np.asarray(A, float)
     m, n = A.shape
     if n == 0:
         return np.zeros((0, 0)), np.zeros(0)
-    d = _column_scale(A)
-    As = A / d
-    # full V only when m < n (the rows of Vt beyond m are null directions); never a full U,
-    # which for a tall stacked matrix (n_samples·nR rows) would be huge
-    if m > 2 * n:
-        # tall: the triangular factor has the same singular values and right vectors, and its
-        # SVD is (much) cheaper than LAPACK's on the tall matrix itself
-        As = np.linalg.qr(As, mode="r")
-    _, s, Vt = np.linalg.svd(As, full_matrices=m < n)
+    d = column_scale(A) if scale is None else np.asarray(scale, float)
+    if d.shape != (n,) or not np.all(d > 0):
+        raise ValueError(f"scale must be {n} positive column norms, got {d!r}")
+    s, Vt = _singular_values(A / d, compute_v=True)
+    assert Vt is not None
     s_full = np.zeros(n)
     s_full[: s.size] = s
-    smax = s_full.max() if s_full.size else 0.0
-    null = s_full <= rank_tol * smax if smax > 0 else np.ones(n, bool)
+    ref = float(s_full.max()) if reference is None else float(reference)
+    null = s_full <= rank_tol * ref if ref > 0 else np.ones(n, bool)
     Ns = Vt[null].T  # (n, k) null space of A D
     N = Ns / d[:, None]  # back to the original variables: null(A) = D null(A D)
     return orthonormalize(N), s_full
 
 
-def batched_rank(A: np.ndarray, rank_tol: float) -> tuple[np.ndarray, np.ndarray]:
-    """Ranks (n_samples,) of a stack A (n_samples, m, n) and equilibrated singular values."""
+def reference_singular_value(A: np.ndarray, scale: np.ndarray | None = None) -> float:
+    """Largest singular value of ``A D`` (A (m, n), ``D = diag(1/scale)``, default scale: A's own
+    column norms): the ``σ_ref`` of the rank decision rule; 0 for an empty or zero matrix."""
     A = np.asarray(A, float)
-    if A.shape[-1] == 0:
-        return np.zeros(A.shape[0], int), np.zeros((A.shape[0], 0))
-    d = _column_scale(A)
+    if A.size == 0:
+        return 0.0
+    d = column_scale(A) if scale is None else np.asarray(scale, float)
+    s, _ = _singular_values(A / d, compute_v=False)
+    return float(s.max()) if s.size else 0.0
+
+
+def batched_rank(A: np.ndarray, rank_tol: float) -> tuple[np.ndarray, np.ndarray]:
+    """Ranks (n_samples,) of a stack A (n_samples, m, n) of unprojected matrices and their
+    equilibrated singular values (n_samples, n), each sample judged on its own scale."""
+    A = np.asarray(A, float)
+    S, m, n = A.shape
+    if n == 0 or m == 0:
+        return np.zeros(S, int), np.zeros((S, n))
+    d = column_scale(A)
     s = np.linalg.svd(A / d[:, None, :], compute_uv=False)
-    n = A.shape[-1]
-    s_full = np.zeros((A.shape[0], n))
+    s_full = np.zeros((S, n))
     s_full[:, : s.shape[1]] = s
     smax = s_full.max(axis=1, keepdims=True)
     rank = np.sum(s_full > rank_tol * smax, axis=1)
@@ -82,14 +125,16 @@ def orthonormalize(N: np.ndarray, tol: float = 1e-12) -> np.ndarray:
     if N.size == 0:
         return np.zeros((N.shape[0], 0))
     out: list[np.ndarray] = []
-    scale = max(1.0, float(np.abs(N).max()))
     for j in range(N.shape[1]):
         v = N[:, j].copy()
+        n0 = float(np.linalg.norm(v))
+        if not n0 > 0:  # a zero (or non-finite) column adds nothing
+            continue
         for _ in range(2):  # twice is enough (Kahan)
             for u in out:
                 v -= (u @ v) * u
-        nv = np.linalg.norm(v)
-        if nv > tol * scale:
+        nv = float(np.linalg.norm(v))
+        if nv > tol * n0:  # relative to the column's own length: units do not matter
             out.append(v / nv)
     return np.array(out).T if out else np.zeros((N.shape[0], 0))
 
@@ -123,8 +168,11 @@ def canonical_basis(N: np.ndarray, tol: float = 1e-9) -> np.ndarray:
             if r != row:
                 M[r] -= M[r, col] * M[row]
         row += 1
-    M[np.abs(M) <= tol * max(1.0, float(np.abs(M).max()))] = 0.0
     M = M[:row]
+    # zero the loadings negligible against the row's largest (at least its pivot, 1), so a row is
+    # never zeroed out whatever the other rows' magnitudes
+    big = np.abs(M).max(axis=1, keepdims=True)
+    M[np.abs(M) <= tol * big] = 0.0
     M /= np.linalg.norm(M, axis=1, keepdims=True)
     M *= largest_loading_sign(M.T)[:, None]
     return M.T
@@ -149,12 +197,10 @@ def uncompensable_part(Jp: np.ndarray, Jw: np.ndarray, rank_tol: float) -> np.nd
     constants once every sample's time-varying entries are eliminated). The rank of each ``J_p``
     is decided on its equilibrated columns with ``rank_tol``.
     """
-    if Jp.shape[2] == 0:
+    if Jp.shape[2] == 0 or Jp.shape[1] == 0:
         return Jw.copy()
-    d = np.sqrt(np.sum(Jp * Jp, axis=1))
-    big = d.max(axis=1, keepdims=True)
-    d = np.where(d > 1e-14 * np.maximum(big, 1e-300), d, 1.0)
+    d = column_scale(Jp)
     U, s, _ = np.linalg.svd(Jp / d[:, None, :], full_matrices=False)
-    keep = s > rank_tol * np.maximum(s[:, :1], 1e-300)
+    keep = (s > rank_tol * s[:, :1]) & (s[:, :1] > 0)
     Q = U * keep[:, None, :]
     return Jw - Q @ (np.swapaxes(Q, 1, 2) @ Jw)

@@ -1,5 +1,5 @@
 """Structural observability of a kinematic model: the original toolbox's three tests, made exact,
-with every null-space direction named (DESIGN §6).
+with every null-space direction named (docs/observability.md).
 
 The tests are noise-free and local: they sample random configurations (positions std 20,
 rotations std 1 rad), evaluate the residual Jacobian ``J = ∂r/∂x`` (nR, nX) at noise-free
@@ -33,13 +33,27 @@ measurements, split it into the time-varying columns ``J_p`` (nR, nP) and the co
    without a constant part are estimation failures (test 1) and are not counted here, as in the
    original.
 
+Rank decisions (see :mod:`._linalg`): columns are scaled by the norms of the *unprojected*
+Jacobian they come from (``J_p`` per sample for test 1, ``J_w`` per sample for test 2, the
+stacked unprojected ``[J_w1; …; J_wn]`` for test 3), and a singular value is zero when it is at
+most ``rank_tol`` (1e-10) times the largest singular value of the scaled unprojected matrix. Test
+3 never rescales the projected residue ``J̃_w`` itself: where the time-varying entries absorb a
+constant completely, ``J̃_w`` is rounding noise, and equilibrating it would turn noise into
+information (a free body with a constant slide would pass).
+
+Degenerate models: a model without constants passes tests 2 and 3 trivially (reported "OK
+(trivially: ...)" with ``applicable=False``), a model without time-varying entries passes test 1
+trivially; a model without sensors raises :class:`~mocap_graph.errors.ModelError` (there is
+nothing to observe).
+
 Differences from the original. The original finds test 3's null space with an iterative
 eigensolver (the 10 largest eigenvalues of ``I - M``), which does not converge on these
 matrices: it reports "Full SysID OK" for the hand model, whose constants have a 2-dimensional
 null space (each distal phalanx carries a single marker, whose angular position about the
 distal hinge axis trades off exactly against the zero of that hinge angle). The SVD above is
-exact up to rounding. Rank decisions are made on column-equilibrated matrices (units do not
-matter) with the original's relative tolerance 1e-10.
+exact up to rounding, with the original's relative tolerance 1e-10 applied by the rule above.
+Null directions that are a choice of reference frame or zero (a free translation absorbing a
+slide, a hinge's zero absorbing its marker's angle) are explained as gauge freedoms.
 """
 
 from __future__ import annotations
@@ -48,10 +62,18 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..errors import DataShapeError, OptionError
+from ..errors import DataShapeError, ModelError, OptionError
 from ..model import Category, JointType, KinematicModel, SensorType
 from ..residuals import evaluate_residuals
-from ._linalg import batched_rank, canonical_basis, null_space, orthonormalize, uncompensable_part
+from ._linalg import (
+    batched_rank,
+    canonical_basis,
+    column_scale,
+    null_space,
+    orthonormalize,
+    reference_singular_value,
+    uncompensable_part,
+)
 
 __all__ = [
     "NullDirection",
@@ -72,7 +94,7 @@ _AXES = "xyz"
 
 @dataclass(frozen=True)
 class ObservabilityConfig:
-    """Settings of the observability tests; defaults are the original's (DESIGN §6).
+    """Settings of the observability tests; defaults are the original's.
 
     ``n_samples``: random configurations per parameter set (None: ``max(10, 2 nW)``).
     ``n_parameter_sets``: independent draws of the constants (2).
@@ -186,8 +208,11 @@ class TestResult:
     reduced row echelon basis, Gram-Schmidt in pivot order); ``k = 0`` when the test passes.
     ``parameter_names`` (n,) name its rows. ``directions`` are the canonical (echelon) directions,
     named. ``sample`` is the failing sample for tests 1 and 2 (None otherwise); ``parameter_set``
-    the parameter set the null space was taken from. ``singular_values`` are the equilibrated
-    singular values of the matrix whose null space was taken (largest first).
+    the parameter set the null space was taken from. ``singular_values`` are the scaled singular
+    values of the matrix whose null space was taken (largest first; see the rank decision rule in
+    the module docstring). ``applicable`` is False when the model has nothing for the test to
+    examine (no constants for tests 2 and 3, no time-varying entries for test 1): it then passes
+    trivially and ``note`` says why.
     """
 
     name: str
@@ -198,6 +223,8 @@ class TestResult:
     singular_values: np.ndarray
     sample: int | None = None
     parameter_set: int = 0
+    applicable: bool = True
+    note: str = ""
 
     @property
     def dimension(self) -> int:
@@ -208,6 +235,8 @@ class TestResult:
         """The original's one-line verdict."""
         label = {TEST_ESTIMATION: "Estimation", TEST_ONE_SAMPLE: "1-sample SysID",
                  TEST_FULL: "Full SysID"}[self.name]
+        if not self.applicable:
+            return f"{label} OK (trivially: {self.note})"
         return f"{label} OK" if self.passed else f"{label} FAILED (null space dim {self.dimension})"
 
     def __str__(self) -> str:
@@ -267,20 +296,27 @@ def _identifiable_pair(names, loadings) -> str:
     return f"only `{_combo(names, c)}` is identifiable, not {names[0]} and {names[1]} separately"
 
 
+def _segment_of(model: KinematicModel, state_index: int) -> int:
+    """The segment whose joint entries include state entry ``state_index``."""
+    lo = model.x_start
+    hit = np.flatnonzero((model.x_size > 0) & (lo <= state_index) & (state_index < lo + model.x_size))
+    assert hit.size == 1, f"state entry {state_index} belongs to {hit.size} segments"
+    return int(hit[0])
+
+
 def _hinge_marker_sentence(model: KinematicModel, d: NullDirection) -> str | None:
     """Recognise 'a marker's angular position about a hinge axis trades off against the hinge's
     zero' and say it in words; None when the direction is not of that kind."""
     if not (d.compensation_constant and len(d.compensation_names) == 1):
         return None
-    h = model.state_index(d.compensation_names[0])
-    seg_h = int(np.flatnonzero((model.x_start == h) & (model.x_size > 0))[0])
+    seg_h = _segment_of(model, model.state_index(d.compensation_names[0]))
     if model.joint[seg_h] != JointType.HINGE:
         return None
     ax = int(model.axis[seg_h])
     markers: dict[str, list[str]] = {}
     for name in d.names:
         i = model.state_index(name)
-        s = int(np.flatnonzero((model.x_start <= i) & (model.x_start + model.x_size > i))[0])
+        s = _segment_of(model, i)
         if (model.joint[s] != JointType.TRANSLATION or model.parent[s] != seg_h
                 or model.category[s] != Category.CONSTANT):
             return None
@@ -292,12 +328,39 @@ def _hinge_marker_sentence(model: KinematicModel, d: NullDirection) -> str | Non
         comps.sort()
     perp = "".join(c for c in _AXES if c != _AXES[ax])
     who = ", ".join(f"{s} (offset {'/'.join(c)})" for s, c in markers.items())
-    return (f"The offset of {who} on segment {model.names[seg_h]} can turn about the {_AXES[ax]} axis "
-            f"of the hinge {d.compensation_names[0]} while the hinge angle's zero shifts the other way, "
-            "and every measurement stays the same: a single marker beyond a hinge fixes its "
-            "distance from the axis and its position along it, but not where around the axis it "
-            f"sits (its {perp[0]}/{perp[1]} components, perpendicular to the axis). A goniometer "
-            "reading of that hinge, or a second marker on the segment, would fix it.")
+    return (f"A gauge freedom (the zero of a hinge angle): moving the offset of {who} on segment "
+            f"{model.names[seg_h]} about the {_AXES[ax]} axis of the hinge {d.compensation_names[0]} "
+            "and compensating with the opposite shift of the hinge angle's zero leaves every "
+            "prediction unchanged: a single marker beyond a hinge fixes its distance from the axis "
+            "and its position along it, but not where around the axis it sits (its "
+            f"{perp[0]}/{perp[1]} components, perpendicular to the axis). More markers on the segment "
+            "do not remove it (they all turn together); fix one of them (a known offset, or a "
+            "calibration posture with a known angle) or add a sensor that sees the hinge angle: a "
+            "goniometer on that hinge, or a marker at a known place on the segment.")
+
+
+def _direct_sensor(model: KinematicModel, state_name: str) -> str:
+    """A sensor that measures the time-varying entry ``state_name`` without going through
+    constants."""
+    seg = _segment_of(model, model.state_index(state_name))
+    jt, nm = JointType(int(model.joint[seg])), model.names[seg]
+    if jt == JointType.HINGE:
+        return f"a goniometer on {nm}"
+    if jt == JointType.ROTATION:
+        return f"an orientation sensor on {nm} with a known mounting"
+    return f"a marker at the origin of {nm}, with no offset to estimate"
+
+
+def _gauge_sentence(model: KinematicModel, d: NullDirection, combo: str) -> str:
+    comp = _combo(d.compensation_names, d.compensation_loadings)
+    how = ("a constant shift (a new zero)" if d.compensation_constant
+           else "a posture-dependent change")
+    return (f"A gauge freedom (a choice of reference frame or zero): moving the constants along "
+            f"{combo} and compensating with {how} of the time-varying entries `{comp}` (per unit "
+            "step) leaves every prediction unchanged in every posture, so no movement tells them "
+            f"apart. Fix one of them (e.g. treat `{d.names[0]}` as known, or record a calibration "
+            f"posture with known values of `{d.compensation_names[0]}`) or add a sensor that sees "
+            f"`{d.compensation_names[0]}` directly, e.g. {_direct_sensor(model, d.compensation_names[0])}.")
 
 
 def _explain(model: KinematicModel, d: NullDirection, test: str, sample: int | None) -> str:
@@ -325,14 +388,7 @@ def _explain(model: KinematicModel, d: NullDirection, test: str, sample: int | N
                     "No movement can separate them; fix one of them or add a sensor between them.")
         return (f"Changing the constants along {combo} leaves every prediction unchanged in every "
                 "posture; only combinations orthogonal to it are identifiable.")
-    comp = _combo(d.compensation_names, d.compensation_loadings)
-    if d.compensation_constant:
-        return (f"Changing the constants along {combo} is absorbed in every posture by a constant "
-                f"shift of the time-varying entries `{comp}` (per unit step), so no movement tells "
-                "the constants from the zero of those entries. A calibration posture (a known value "
-                "of those entries) or another sensor would.")
-    return (f"Changing the constants along {combo} is absorbed in every posture by a change of the "
-            f"time-varying entries `{comp}` (rms per unit step), so no movement identifies it.")
+    return _gauge_sentence(model, d, combo)
 
 
 # --------------------------------------------------------------------------- the tests
@@ -369,12 +425,23 @@ def _with_explanation(model, d, test, sample):
 
 
 def _full_test(model, Jp, Jw, cfg):
-    """Test 3 for one parameter set: null space of the stacked uncompensable parts J̃_w."""
+    """Test 3 for one parameter set: null space of the stacked uncompensable parts J̃_w
+    (S·nR, nW), its columns scaled by the norms of the stacked *unprojected* J_w and its singular
+    values compared with ``rank_tol`` times the largest singular value of the scaled unprojected
+    J_w (never with the residue's own scale: a residue that is rounding noise stays noise)."""
     S, nR, _ = Jp.shape
     nW = Jw.shape[2]
+    Jw_stacked = Jw.reshape(S * nR, nW)
+    d = column_scale(Jw_stacked)
+    ref = reference_singular_value(Jw_stacked, d)
     Jt = uncompensable_part(Jp, Jw, cfg.rank_tol)
-    N, sv = null_space(Jt.reshape(S * nR, nW), cfg.rank_tol)
+    N, sv = null_space(Jt.reshape(S * nR, nW), cfg.rank_tol, scale=d, reference=ref)
     return N, sv
+
+
+def _not_applicable(test: str, n: int, names, note: str) -> TestResult:
+    return TestResult(test, True, np.zeros((n, 0)), names, (), np.zeros(0), None, 0,
+                      applicable=False, note=note)
 
 
 def _compensation(model, Jp, Jw, v, tol):
@@ -425,6 +492,10 @@ def observability(model: KinematicModel, *, parms=None, seed: int | None = None,
     if not isinstance(model, KinematicModel):
         raise OptionError(f"model must be a KinematicModel, got {type(model).__name__}; "
                           "use KinematicModel.from_segment_matrix(segment)")
+    if model.n_sensors == 0:
+        raise ModelError(f"{model!r} has no sensors: nothing can be observed (every one of its "
+                         f"{model.nX} state entries is unobservable); add a position, quaternion or "
+                         "goniometer sensor (segment matrix column 3)")
     rng = np.random.default_rng(seed)
     w = _constants_from_parms(model, parms)
     n = cfg.samples_for(model)
@@ -437,8 +508,16 @@ def observability(model: KinematicModel, *, parms=None, seed: int | None = None,
     names_w = tuple(model.state_names[i] for i in cs)
     set_of = lambda i: int(i // n)
     sample_of = lambda i: int(i % n)
-    est = _per_sample_test(model, Jp.reshape(-1, model.nR, len(tv)), names_p, TEST_ESTIMATION, cfg,
-                           set_of, sample_of)
+    if tv.size:
+        est = _per_sample_test(model, Jp.reshape(-1, model.nR, len(tv)), names_p, TEST_ESTIMATION,
+                               cfg, set_of, sample_of)
+    else:
+        est = _not_applicable(TEST_ESTIMATION, 0, names_p, "the model has no time-varying entries")
+    if cs.size == 0:
+        note = "the model has no constants to identify"
+        one = _not_applicable(TEST_ONE_SAMPLE, 0, names_w, note)
+        full = _not_applicable(TEST_FULL, 0, names_w, note)
+        return ObservabilityReport(model, est, one, full, sets, cfg)
     one = _per_sample_test(model, Jw.reshape(-1, model.nR, len(cs)), names_w, TEST_ONE_SAMPLE, cfg,
                            set_of, sample_of)
     # test 3: the parameter set with the largest null space (generic draws agree)
@@ -462,7 +541,7 @@ def observability(model: KinematicModel, *, parms=None, seed: int | None = None,
 
 
 def check(segment, parms=None, *, seed: int | None = None, verbose: bool = True):
-    """The original toolbox's ``check``: three observability tests, exact (DESIGN §6).
+    """The original toolbox's ``check``: three observability tests, exact (docs/observability.md).
 
     ``segment``: the N x 5 segment matrix (or a :class:`KinematicModel`); ``parms``: the
     constants' values (nW,) (None: random). Prints the original's one-line verdicts
@@ -471,8 +550,10 @@ def check(segment, parms=None, *, seed: int | None = None, verbose: bool = True)
     N_sysid (nW, k3))``, orthonormal columns, empty (k = 0) when the test passes.
 
     Unlike the original, test 3 is exact: the original's eigensolver reports "Full SysID OK" for
-    the hand model, whose constants have a 2-dimensional null space. For names and
-    explanations, use :func:`observability`.
+    the hand model, whose constants have a 2-dimensional null space. A model without constants
+    prints "... OK (trivially: the model has no constants to identify)" for tests 2 and 3; one
+    without sensors raises :class:`~mocap_graph.errors.ModelError`. For names and explanations,
+    use :func:`observability`.
     """
     model = segment if isinstance(segment, KinematicModel) else KinematicModel.from_segment_matrix(segment)
     rep = observability(model, parms=parms, seed=seed)

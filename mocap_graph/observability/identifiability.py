@@ -15,7 +15,11 @@ information the data add, in prior-whitened coordinates:
 Along the whitened direction ``uⱼ`` the posterior variance is ``1 / (1 + λⱼ)`` times the prior's:
 ``λⱼ ≈ 0`` means the data say nothing about the parameter combination ``L uⱼ``. The spectrum is
 unit-free (millimetres and radians are put on the prior's scale), and its weakest directions are
-named like null-space directions.
+named like null-space directions. The directions are orthonormal in the prior metric: the
+whitened ``uⱼ`` are orthonormal, so the parameter-space directions ``vⱼ = L uⱼ`` satisfy
+``vᵢᵀ Σ₀⁻¹ vⱼ = δᵢⱼ`` (with equal prior stds they are orthogonal in parameter units too). Inside
+the data's null space (``λ ≈ 0``, a degenerate eigenspace) the basis is made canonical and then
+re-orthonormalised in the whitened coordinates, so it is both stable run to run and orthonormal.
 
 Where the posterior comes from:
 
@@ -49,7 +53,7 @@ from ..errors import DataShapeError, OptionError
 from ..model import KinematicModel
 from ..priors import Priors, as_covariance, check_priors
 from ..residuals import check_measurements
-from ._linalg import canonical_basis, largest_loading_sign, uncompensable_part
+from ._linalg import canonical_basis, largest_loading_sign, orthonormalize, uncompensable_part
 from .check import _combo, noise_free_jacobians
 
 __all__ = [
@@ -75,7 +79,9 @@ class WeakDirection:
 
     ``eigenvalue`` λ of the prior-whitened data information; ``variance_ratio = 1 / (1 + λ)``
     (posterior over prior variance along it); ``vector`` (nW,) unit vector in parameter units,
-    signed so its largest loading is positive; ``names``/``loadings`` its main parameters.
+    signed so its largest loading is positive; ``names``/``loadings`` its main parameters;
+    ``whitened`` (nW,) the same direction in prior-whitened coordinates (unit length; the
+    whitened directions of a report are orthonormal, see the module docstring).
     """
 
     eigenvalue: float
@@ -83,6 +89,7 @@ class WeakDirection:
     vector: np.ndarray = field(repr=False)
     names: tuple[str, ...]
     loadings: tuple[float, ...]
+    whitened: np.ndarray = field(default_factory=lambda: np.zeros(0), repr=False)
 
     def __str__(self) -> str:
         return (f"λ = {self.eigenvalue:.3g} (posterior/prior std {np.sqrt(self.variance_ratio):.3f}): "
@@ -158,7 +165,7 @@ def _as_spd(name: str, A, n: int) -> np.ndarray:
 
 def constants_prior_covariance(model: KinematicModel, priors: Priors) -> np.ndarray:
     """The constants' prior covariance (nW, nW): ``(S0 + R)`` on the constant entries (as the
-    factor graph's prior on ``W``, DESIGN §7)."""
+    factor graph's prior on ``W``)."""
     pr = check_priors(model, priors)
     c = model.constant_indices
     return (pr.S0 + pr.R)[np.ix_(c, c)]
@@ -206,14 +213,25 @@ def identifiability(model: KinematicModel, prior_covariance, *, posterior_covari
     data_info = 0.5 * ((Lam - prior_info) + (Lam - prior_info).T)
     Wd = L.T @ data_info @ L
     lam, U = np.linalg.eigh(0.5 * (Wd + Wd.T))
-    V = L @ U  # whitened direction u <-> parameter perturbation L u
-    V /= np.linalg.norm(V, axis=0, keepdims=True)
     # The data-null directions (λ ≈ 0) form a degenerate eigenspace in which eigh returns an
-    # arbitrary basis: replace it by the canonical one, so the report is stable run to run.
+    # arbitrary basis: replace it by the canonical one (of the parameter-space subspace L·span),
+    # mapped back to whitened coordinates and orthonormalised there in canonical order, so the
+    # report is stable run to run and the whitened directions stay orthonormal.
     null = np.flatnonzero(lam <= null_tol * max(float(lam.max(initial=0.0)), 1e-300))
     if null.size > 1:
-        V[:, null] = canonical_basis(V[:, null])
-    V *= largest_loading_sign(V)[None, :]
+        U0 = U[:, null]
+        C = canonical_basis(L @ U0)
+        # back to whitened coordinates, projected on the eigenspace (the canonical basis zeroes
+        # negligible loadings, which would tilt it off the eigenspace by ~1e-9) and orthonormalised
+        Un = np.linalg.solve(L, C)
+        Un = orthonormalize(U0 @ (U0.T @ Un))
+        assert Un.shape[1] == null.size, "the canonical null basis lost a direction"
+        U[:, null] = Un
+    V = L @ U  # whitened direction u <-> parameter perturbation L u
+    V /= np.linalg.norm(V, axis=0, keepdims=True)
+    sign = largest_loading_sign(V)
+    V *= sign[None, :]
+    U *= sign[None, :]
     names = tuple(model.state_names[i] for i in model.constant_indices)
     weakest = []
     for j in range(min(n_weakest, nW)):
@@ -221,7 +239,8 @@ def identifiability(model: KinematicModel, prior_covariance, *, posterior_covari
         order = np.argsort(-np.round(np.abs(v), 9), kind="stable")
         keep = [i for i in order if abs(v[i]) > loading_tol]
         weakest.append(WeakDirection(float(lam[j]), float(1.0 / (1.0 + max(lam[j], 0.0))), v,
-                                     tuple(names[i] for i in keep), tuple(float(v[i]) for i in keep)))
+                                     tuple(names[i] for i in keep), tuple(float(v[i]) for i in keep),
+                                     U[:, j].copy()))
     prior_std = np.sqrt(np.diag(S0))
     post_std = np.sqrt(np.clip(np.diag(Sig), 0, None))
     ratio = post_std / prior_std
