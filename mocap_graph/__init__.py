@@ -50,8 +50,11 @@ from .priors import compressed_priors as compressed_priors
 from .residuals import ResidualEvaluation as ResidualEvaluation
 from .residuals import evaluate_residuals as evaluate_residuals
 from .results import Estimate as Estimate
+from .simulate import HandSetup as HandSetup
 from .simulate import Simulation as Simulation
+from .simulate import five_finger_hand as five_finger_hand
 from .simulate import simulate as simulate
+from .simulate import simulate_five_finger_hand as simulate_five_finger_hand
 from .simulate import simulate_three_link as simulate_three_link
 from .simulate import three_link_arm as three_link_arm
 
