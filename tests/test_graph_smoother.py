@@ -60,18 +60,40 @@ def test_three_link_no_divergence_and_calibrated_errors(three_link_runs):
     assert 0.92 <= inside / total <= 0.98
 
 
-def test_restart_recovers_a_diverged_filter():
-    """Seed 26 is one of the paper's 8%: the forward filter diverges (and so would a smoother
-    started from it); the restart from a reverse-time filter finds the right solution."""
+def test_start_chosen_by_objective_recovers_a_diverged_filter():
+    """Seed 26 is one of the paper's 8%: the forward filter diverges, and a smoother started from
+    its trajectory or from the paper's two passes ends in a wrong local minimum (higher
+    objective). The default smoother evaluates the objective at every start, solves from the
+    lowest (here the reverse-time filter's) and finds the right solution, without warnings."""
     arm, sim, pr = mg.simulate_three_link(400, 26)
     m = arm.model
     tv = m.time_varying_indices
     f = mg.gauss_newton_filter(m, sim.Y, pr)
     assert _r2(f.X[:, tv], sim.X_true[:, tv]).min() < 0.5
-    no = smooth(m, sim.Y, pr, config=SmootherConfig(restart=False))
-    yes = smooth(m, sim.Y, pr)
-    assert yes.info["restarts"] and yes.objective < 0.1 * no.objective
-    assert _r2(yes.estimate.X[:, tv], sim.X_true[:, tv]).min() >= 0.95
+    auto = smooth(m, sim.Y, pr)
+    assert auto.start not in ("filter", "two-pass")
+    assert auto.objective <= min(auto.info["start_objectives"].values())
+    assert _r2(auto.estimate.X[:, tv], sim.X_true[:, tv]).min() >= 0.95 and not auto.warnings
+    for init in ("filter", "two-pass"):
+        alone = smooth(m, sim.Y, pr, config=SmootherConfig(init=init, restart=False))
+        assert _r2(alone.estimate.X[:, tv], sim.X_true[:, tv]).min() < 0.5
+        assert alone.objective > auto.objective + 10
+
+
+def test_diverged_fit_restarts_and_warns():
+    """Constants started 1000 units off: the fit from the two-pass start is far worse than the
+    noise model, so the other starts are solved too (and reported); none fits, and the result
+    says so instead of reporting a quiet "converged"."""
+    arm, sim, pr = mg.simulate_three_link(300, 0)
+    m = arm.model
+    x0 = pr.x0.copy()
+    x0[m.constant_indices] += 1000.0
+    with pytest.warns(mg.MocapGraphWarning, match="far worse than the noise model"):
+        r = smooth(m, sim.Y, mg.Priors(x0, pr.S0, pr.R, pr.V), config=SmootherConfig(init="two-pass"))
+    tried = [x["init"] for x in r.info["restarts"]]
+    assert set(tried) == {"filter", "reverse", "x0"}
+    assert r.objective <= min(x["first_objective"] for x in r.info["restarts"])
+    assert r.measurement_chi2 > 4 and any("far worse" in w for w in r.warnings)
 
 
 @pytest.fixture(scope="module")

@@ -25,15 +25,16 @@ from __future__ import annotations
 
 import sys
 import time
-from dataclasses import dataclass, field
+import warnings
+from dataclasses import dataclass, field, replace
 
 import gtsam
 import numpy as np
 
 from .._threads import single_threaded_blas
-from ..errors import OptionError
-from ..filters import run_filter
-from ..model import KinematicModel
+from ..errors import DataShapeError, MocapGraphError, MocapGraphWarning, OptionError
+from ..filters import FilterConfig, run_filter
+from ..model import JointType, KinematicModel, SensorType
 from ..priors import Priors
 from ..results import Estimate
 from .factors import W_KEY, GraphProblem, RobustLoss
@@ -63,39 +64,126 @@ CHUNK = 1000
 
 
 @dataclass(frozen=True)
+class OutlierRejection:
+    """Gross-error rejection, the smoother's default (``SmootherConfig(outliers=None)``: plain
+    Gaussian).
+
+    A *sample* is one sensor in one frame (a marker's three rows, a quaternion sensor's three, a
+    goniometer's one). With ``u²_{t,s} = ‖L_V⁻¹ r_{t,s}‖²`` its squared whitened residual at the
+    solution and ``n_s`` its number of rows, the sample is an outlier when
+
+        u²_{t,s} > c_s · χ²_{n_s}(1 - tail),   c_s = max(1, median_t u²_{t,s} / χ²_{n_s}(½)),
+
+    i.e. when it is less likely than ``tail`` under the noise model, scaled up for a sensor that
+    is noisier than ``V`` says (so a noisy sensor is not mistaken for a stream of outliers; the
+    median ignores the outliers themselves). Procedure (:func:`solve_problem`): samples more
+    than ``screen_factor`` times over the gate at the start are set aside at once (a 1e12
+    glitch never enters a linear solve); after a solve, every sample is tested again (set-aside
+    ones may come back); while the set changes, the problem is solved again without the flagged
+    samples (treated as missing data), the first time with a Huber loss of ``huber_scale``
+    standard deviations so that a burst of errors cannot drag its neighbours along, then
+    Gaussian, at most ``max_rounds`` rounds. The answer is the Gaussian MAP of the inliers, so its
+    standard errors are those of the Gaussian model. Flagged samples are reported
+    (``SmootherResult.outliers``) and warned about.
+    """
+
+    tail: float = 1e-6
+    huber_scale: float = 3.0
+    screen_factor: float = 100.0
+    max_rounds: int = 4
+
+    def __post_init__(self) -> None:
+        _check_number("OutlierRejection.tail", self.tail, low=0.0, high=1.0, open_low=True, open_high=True)
+        _check_number("OutlierRejection.huber_scale", self.huber_scale, low=0.0, open_low=True)
+        _check_number("OutlierRejection.screen_factor", self.screen_factor, low=1.0)
+        _check_number("OutlierRejection.max_rounds", self.max_rounds, low=1, integer=True)
+
+
+def _check_number(name: str, value, *, low=None, high=None, open_low: bool = False,
+                  open_high: bool = False, integer: bool = False) -> None:
+    """OptionError naming the option unless ``value`` is a finite number in the range."""
+    ok = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
+    if ok and integer:
+        ok = float(value) == int(value)
+    if ok:
+        v = float(value)
+        ok = np.isfinite(v)
+        if ok and low is not None:
+            ok = v > low if open_low else v >= low
+        if ok and high is not None:
+            ok = v < high if open_high else v <= high
+    if not ok:
+        lo = "" if low is None else ("> " if open_low else ">= ") + f"{low:g}"
+        hi = "" if high is None else ("< " if open_high else "<= ") + f"{high:g}"
+        rng = " and ".join(s for s in (lo, hi) if s)
+        kind = "an integer" if integer else "a finite number"
+        raise OptionError(f"{name} must be {kind}{' ' + rng if rng else ''}, got {value!r}")
+
+
+#: The starting points the default smoother (``init="auto"``) chooses among, by objective.
+STARTS = ("filter", "two-pass", "reverse", "x0")
+
+
+@dataclass(frozen=True)
 class SmootherConfig:
     """Options of the batch smoother.
 
-    ``max_iter`` (50) Gauss-Newton iterations at most; ``rel_tol`` (1e-6): stop when
+    ``max_iter`` (50): Gauss-Newton iterations at most per solve; ``rel_tol`` (1e-6): stop when
     ``(F_old - F_new) <= rel_tol * max(1, F_new)`` (GTSAM's own optimizers default to 1e-5; on the
-    hand recording the iterations past 1e-6 move states by ~0.01 mm, 1% of their standard error); ``max_halvings`` (30) line-search halvings;
-    ``init``: ``"filter"`` or ``"x0"``; ``marginals`` (True): compute standard errors;
-    ``robust``: a :class:`RobustLoss` per sensor, or None; ``restart`` (True) and
-    ``divergence_chi2`` (4.0): with the filter initialisation, when the solution fits the data
-    much worse than the noise model predicts (measurement ``χ²`` per observed row above
-    ``divergence_chi2``, i.e. residuals twice the assumed noise), solve again from a filter run
-    backwards in time and keep the lower objective (the paper's filter diverged on 8% of its
-    3-link runs; this is the "restart on divergence" it names as future work);
-    ``verbose``: print one line per iteration to stderr; ``callback(IterationRecord)`` called
-    after each iteration.
+    hand recording the iterations past 1e-6 move states by ~0.01 mm, 1% of their standard
+    error); ``max_halvings`` (30) line-search halvings.
+
+    ``init`` (``"auto"``): where the iterations start. ``"auto"`` evaluates the true objective
+    ``F`` at every start of :data:`STARTS` — the Gauss-Newton filter's own trajectory
+    (``"filter"``), the paper's two passes (constants from the filter's last frame, then the EKF
+    with them fixed: ``"two-pass"``), the same with the first pass run backwards in time
+    (``"reverse"``) and every frame at the prior mean (``"x0"``) — and solves from the lowest;
+    Gauss-Newton with a line search never increases ``F``, so the answer is never worse than the
+    best start. When the answer fits the data far worse than the noise model (measurement ``χ²``
+    per observed row above ``divergence_chi2``: residuals twice the assumed noise) and
+    ``restart`` is set, the other starts are solved too and the lowest final ``F`` wins (the
+    paper's filter diverged on 8% of its 3-link runs). A single name restricts the choice to that
+    start. ``SmootherResult.start`` says which start won.
+
+    ``outliers``: :class:`OutlierRejection` (the default) or None for the plain Gaussian model;
+    ``robust``: a :class:`RobustLoss` on every sensor for the whole solve instead (or as well);
+    ``marginals`` (True): compute standard errors; ``warn`` (True): issue a
+    :class:`~mocap_graph.errors.MocapGraphWarning` for every doubt recorded in
+    ``SmootherResult.warnings``; ``verbose``: one line per iteration on stderr;
+    ``callback(IterationRecord)`` after each iteration; ``rotations``: ``"manifold"`` (rotation
+    joints on SO(3), ``docs/rotations.md``) or ``"additive"`` (the seed's rotation vector).
     """
 
     max_iter: int = 50
     rel_tol: float = 1e-6
     max_halvings: int = 30
-    init: str = "filter"
+    init: str = "auto"
     marginals: bool = True
     robust: RobustLoss | None = None
+    outliers: OutlierRejection | None = field(default_factory=OutlierRejection)
     restart: bool = True
     divergence_chi2: float = 4.0
+    warn: bool = True
     verbose: bool = False
     callback: object = None
+    rotations: str = "manifold"
 
     def __post_init__(self) -> None:
-        if self.init not in ("filter", "x0"):
-            raise OptionError(f"init must be 'filter' or 'x0', got {self.init!r}")
-        if self.max_iter < 0:
-            raise OptionError(f"max_iter must be >= 0, got {self.max_iter}")
+        from ..kinematics import check_rotations
+
+        check_rotations(self.rotations)
+        if self.init not in ("auto",) + STARTS:
+            raise OptionError(f"init must be 'auto' or one of {', '.join(map(repr, STARTS))}, got {self.init!r}")
+        _check_number("SmootherConfig.max_iter", self.max_iter, low=0, integer=True)
+        _check_number("SmootherConfig.rel_tol", self.rel_tol, low=0.0)
+        _check_number("SmootherConfig.max_halvings", self.max_halvings, low=0, integer=True)
+        _check_number("SmootherConfig.divergence_chi2", self.divergence_chi2, low=0.0, open_low=True)
+        if self.outliers is not None and not isinstance(self.outliers, OutlierRejection):
+            raise OptionError(f"outliers must be an OutlierRejection or None, got {self.outliers!r}")
+        if self.robust is not None and not isinstance(self.robust, RobustLoss):
+            raise OptionError(f"robust must be a RobustLoss or None, got {self.robust!r}")
+        if self.callback is not None and not callable(self.callback):
+            raise OptionError(f"callback must be callable, got {self.callback!r}")
 
 
 @dataclass(frozen=True)
@@ -140,6 +228,42 @@ class SmootherResult:
         return self.estimates[0]
 
     @property
+    def iterations(self) -> int:
+        """Gauss-Newton iterations over every round and restart."""
+        return len(self.history)
+
+    @property
+    def start(self) -> str:
+        """The starting point the answer came from (:data:`STARTS`, or ``"given"``)."""
+        return str(self.info.get("start", ""))
+
+    @property
+    def stop_reason(self) -> str:
+        """Why the last descent stopped: :data:`STOP_REL_TOL`, :data:`STOP_NO_DESCENT` or
+        :data:`STOP_MAX_ITER` (not converged)."""
+        return str(self.info.get("stop_reason", ""))
+
+    @property
+    def gradient_norm(self) -> float:
+        """‖∇F‖ at the answer (state units)."""
+        return float(self.info.get("gradient_norm", np.nan))
+
+    @property
+    def measurement_chi2(self) -> float:
+        """Measurement χ² per observed row at the answer (about 1 when the noise model fits)."""
+        return float(self.info.get("measurement_chi2", np.nan))
+
+    @property
+    def outliers(self) -> list[np.ndarray]:
+        """Per trial a (T, n_sensors) mask of the samples treated as outliers and left out."""
+        return list(self.info.get("outliers", []))
+
+    @property
+    def warnings(self) -> list[str]:
+        """Every doubt about this answer, in words (also issued as ``MocapGraphWarning``)."""
+        return list(self.info.get("warnings", []))
+
+    @property
     def constant_names(self) -> tuple[str, ...]:
         return tuple(self.model.state_names[i] for i in self.model.constant_indices)
 
@@ -156,6 +280,11 @@ class SmootherResult:
                  f"{sum(e.n_frames for e in self.estimates)} frames, objective {self.objective:.6g}, "
                  f"{len(self.history)} iterations, {'converged' if self.converged else 'NOT converged'}, "
                  f"{sum(self.timings.values()):.2f} s"]
+        if self.info:
+            n_out = int(self.info.get("n_outliers", 0))
+            lines.append(f"  start {self.start!r}, stopped on {self.stop_reason}, ‖∇F‖ {self.gradient_norm:.3g}, "
+                         f"χ² per observed row {self.measurement_chi2:.3g}, {n_out} outlier samples left out")
+            lines += [f"  warning: {w}" for w in self.warnings]
         if self.W.size:
             lines.append(f"  {'constant':<28} {'value':>11} {'stderr':>10}")
             for n, (v, s) in self.calibration().items():
@@ -163,95 +292,405 @@ class SmootherResult:
         return "\n".join(lines)
 
 
-def _filter_init(problem: GraphProblem, reverse: bool = False) -> tuple[list[np.ndarray], np.ndarray]:
-    """The paper's two passes as a starting point: the Gauss-Newton filter on the first trial
-    for the constants (at its last frame, where they have converged), then the EKF with the
-    constants fixed for each trial's motion. ``reverse``: run the first pass backwards in time
-    (a different path through the early, poorly-determined frames)."""
+def _filter_config(problem: GraphProblem) -> FilterConfig:
+    return FilterConfig(rotations=problem.rotations)
+
+
+@dataclass(eq=False)
+class _Start:
+    """A starting point: its name, per-trial active time-varying states and the constants."""
+
+    name: str
+    Xp: list[np.ndarray]
+    w: np.ndarray
+
+
+def _finite_start(name: str, Xp: list[np.ndarray], w: np.ndarray) -> _Start:
+    bad = [i for i, x in enumerate(Xp) if not np.all(np.isfinite(x))]
+    if bad or not np.all(np.isfinite(w)):
+        raise FloatingPointError(f"the {name} start has non-finite states"
+                                 + (f" in trial {bad[0]}" if bad else " in the constants"))
+    return _Start(name, Xp, w)
+
+
+def _candidate_starts(problem: GraphProblem, names) -> tuple[list[_Start], dict[str, str]]:
+    """The requested starts of :data:`STARTS` (see :class:`SmootherConfig`), and for each one
+    that could not be made (a filter that failed or produced non-finite states) the reason.
+
+    ``"filter"``: every trial's Gauss-Newton filter trajectory, the constants from the first
+    trial's last frame (where they have converged). ``"two-pass"``: those constants, then each
+    trial's motion from the EKF with the constants fixed. ``"reverse"``: the same with the first
+    pass run backwards in time (a different path through the early, poorly-determined frames).
+    ``"x0"``: every frame at the prior mean."""
     m, pr = problem.model, problem.priors
-    w = pr.x0[problem.w_idx].copy()
-    if problem.nWa:
-        Y0 = problem.Ys[0][::-1] if reverse else problem.Ys[0]
-        first = run_filter(m, np.ascontiguousarray(Y0), pr, mode=problem.mode)
-        w = first.X[-1, problem.w_idx]
-    if problem.nPa == 0:
-        return [np.zeros((Y.shape[0], 0)) for Y in problem.Ys], w
-    x0 = pr.x0.copy()
-    x0[problem.w_idx] = w
-    pr1 = Priors(x0, pr.S0, pr.R, pr.V)
-    Xp = [np.ascontiguousarray(run_filter(m, Y, pr1, mode=1, ekf=True).X[:, problem.p_idx]) for Y in problem.Ys]
-    return Xp, w
+    fc = _filter_config(problem)
+    starts: list[_Start] = []
+    failed: dict[str, str] = {}
+    first: dict[bool, np.ndarray] = {}  # reverse -> the first pass's full states
+
+    def first_pass(reverse: bool) -> np.ndarray:
+        if reverse not in first:
+            Y0 = problem.Ys[0][::-1] if reverse else problem.Ys[0]
+            first[reverse] = run_filter(m, np.ascontiguousarray(Y0), pr, mode=problem.mode, config=fc).X
+        return first[reverse]
+
+    def constants_of(X: np.ndarray) -> np.ndarray:
+        return X[-1, problem.w_idx].copy()
+
+    for name in names:
+        try:
+            if name == "x0":
+                Xp, w = problem.initial_values()
+            elif name == "filter":
+                X1 = first_pass(False)
+                Xp = [np.ascontiguousarray(X1[:, problem.p_idx])]
+                for Y in problem.Ys[1:]:
+                    Xp.append(np.ascontiguousarray(run_filter(m, Y, pr, mode=problem.mode, config=fc).X[:, problem.p_idx]))
+                w = constants_of(X1)
+            else:  # two passes, forwards or backwards
+                w = constants_of(first_pass(name == "reverse")) if problem.nWa else pr.x0[problem.w_idx].copy()
+                if problem.nPa == 0:
+                    Xp = [np.zeros((Y.shape[0], 0)) for Y in problem.Ys]
+                else:
+                    x0 = pr.x0.copy()
+                    x0[problem.w_idx] = w
+                    pr1 = Priors(x0, pr.S0, pr.R, pr.V)
+                    Xp = [np.ascontiguousarray(run_filter(m, Y, pr1, mode=1, ekf=True, config=fc).X[:, problem.p_idx])
+                          for Y in problem.Ys]
+            starts.append(_finite_start(name, Xp, w))
+        except (MocapGraphError, np.linalg.LinAlgError, FloatingPointError, ValueError) as exc:
+            failed[name] = f"{type(exc).__name__}: {exc}"
+    return starts, failed
+
+
+def _filter_init(problem: GraphProblem, reverse: bool = False) -> tuple[list[np.ndarray], np.ndarray]:
+    """The paper's two passes as a starting point (``"two-pass"``, or ``"reverse"``)."""
+    starts, failed = _candidate_starts(problem, ("reverse" if reverse else "two-pass",))
+    if failed:
+        raise OptionError(next(iter(failed.values())))
+    return starts[0].Xp, starts[0].w
+
+
+def _unmasked(problem: GraphProblem, i: int, Xp: np.ndarray, w: np.ndarray):
+    """Trial i's whitened measurement residuals without robust weights."""
+    return problem.evaluate_block(problem.Ys[i], problem._whiten[i], Xp, w, False, robust=False)
 
 
 def measurement_chi2(problem: GraphProblem, Xp: list[np.ndarray], w: np.ndarray) -> float:
-    """``Σ ‖e‖² / n_observed`` of the measurement factors: about 1 when the residuals match the
-    noise model ``V``, much larger when the solution is wrong (diverged) or ``V`` too small."""
+    """``Σ ‖e‖² / n_observed`` of the measurement factors (without robust weights): about 1 when
+    the residuals match the noise model ``V``, much larger when the solution is wrong (diverged)
+    or ``V`` too small."""
     tot, n = 0.0, 0
     for i, x in enumerate(Xp):
-        lin = problem.evaluate(i, x, w, jacobian=False)
+        lin = _unmasked(problem, i, x, w)
         tot += float(np.sum(lin.e_meas**2))
         n += int(np.count_nonzero(~np.isnan(lin.residual)))
     return tot / max(n, 1)
 
 
+# ------------------------------------------------------------------ outliers
+def _sample_chi2(problem: GraphProblem, i: int, Xp: np.ndarray, w: np.ndarray):
+    """(u² (T, nS), observed (T, nS), rows (nS,)): each sensor sample's squared whitened residual,
+    whether it was observed, and each sensor's number of residual rows."""
+    m = problem.model
+    lin = _unmasked(problem, i, Xp, w)
+    u2 = np.add.reduceat(lin.e_meas**2, m.r_start, axis=1)
+    observed = ~np.isnan(lin.residual[:, m.r_start])
+    rows = np.diff(np.append(m.r_start, m.nR))
+    return u2, observed, rows
+
+
+def detect_outliers(problem: GraphProblem, Xp_list: list[np.ndarray], w: np.ndarray,
+                    rule: OutlierRejection, factor: float = 1.0) -> list[np.ndarray]:
+    """Per trial a (T, nS) mask of the samples that fail the gate of :class:`OutlierRejection`
+    (times ``factor``) at (Xp, w). ``problem`` holds all the data (nothing set aside); the robust
+    noise level ``c_s`` of each sensor is pooled over the trials."""
+    from scipy.stats import chi2 as _chi2
+
+    m = problem.model
+    if m.n_sensors == 0:
+        return [np.zeros((x.shape[0], 0), dtype=bool) for x in Xp_list]
+    per = [_sample_chi2(problem, i, x, w) for i, x in enumerate(Xp_list)]
+    rows = per[0][2]
+    gate = _chi2.isf(rule.tail, rows)
+    med = _chi2.ppf(0.5, rows)
+    u2_all = np.concatenate([u2 for u2, _, _ in per])
+    obs_all = np.concatenate([o for _, o, _ in per])
+    c = np.ones(m.n_sensors)
+    for s in range(m.n_sensors):
+        v = u2_all[obs_all[:, s], s]
+        if v.size:
+            c[s] = max(1.0, float(np.median(v)) / med[s])
+    thr = factor * c * gate
+    return [(u2 > thr[None, :]) & obs for u2, obs, _ in per]
+
+
+def _without(problem: GraphProblem, masks: list[np.ndarray], robust: RobustLoss | None) -> GraphProblem:
+    """The problem with the masked samples treated as missing data and the given robust loss."""
+    m = problem.model
+    Ys = []
+    for Y, mk in zip(problem.Ys, masks):
+        Y = Y.copy()
+        for s in np.flatnonzero(mk.any(axis=0)):
+            Y[np.ix_(mk[:, s], np.arange(m.sensor_y_rows(int(s)).start, m.sensor_y_rows(int(s)).stop))] = np.nan
+        Ys.append(Y)
+    out = replace(problem, Ys=Ys, robust=robust)
+    out._whiten = [out._measurement_whitening(Y) for Y in Ys]
+    return out
+
+
+def _hinge_columns(problem: GraphProblem) -> np.ndarray:
+    """Columns of Xp holding hinge angles whose segment carries no goniometer: the measurements
+    depend on them only through rotations, which repeat every 2π."""
+    m = problem.model
+    seg_of = np.repeat(np.arange(m.n_segments), m.x_size)
+    k = seg_of[problem.p_idx]
+    keep = (m.joint[k] == JointType.HINGE) & (m.sensor[k] != SensorType.GONIOMETER)
+    return np.flatnonzero(keep)
+
+
+def _unwrap(problem: GraphProblem, Xp_list: list[np.ndarray]) -> tuple[list[np.ndarray], bool]:
+    """Remove 2π jumps between consecutive frames of hinge angles (first frame kept).
+
+    The measurements are 2π-periodic in such an angle, and every jump |Δ| > π replaced by
+    Δ - 2πk lowers the Brownian term: the objective can only decrease. A weak motion prior lets a
+    solver wander onto such jumps, from which no local step returns."""
+    cols = _hinge_columns(problem)
+    if cols.size == 0:
+        return Xp_list, False
+    out, changed = [], False
+    for X in Xp_list:
+        if X.shape[0] < 2:
+            out.append(X)
+            continue
+        U = X.copy()
+        U[:, cols] = np.unwrap(X[:, cols], axis=0)
+        if not np.array_equal(U, X):
+            changed = True
+        out.append(U)
+    return out, changed
+
+
+# ------------------------------------------------------------------ the solve
+STOP_REL_TOL = "relative decrease below rel_tol"
+STOP_NO_DESCENT = "no descent along the Gauss-Newton direction (a local minimum)"
+STOP_MAX_ITER = "iteration cap"
+
+
+def _check_X_init(problem: GraphProblem, X_init) -> None:
+    m = problem.model
+    if len(X_init) != problem.n_trials:
+        raise DataShapeError(f"X_init has {len(X_init)} trajectories, there are {problem.n_trials} trials")
+    for i, (X, Y) in enumerate(zip(X_init, problem.Ys)):
+        X = np.asarray(X)
+        if X.shape != (Y.shape[0], m.nX):
+            raise DataShapeError(f"X_init[{i}] has shape {X.shape}, expected {(Y.shape[0], m.nX)} "
+                                 f"(frames, nX) for trial {i}")
+        bad = np.argwhere(~np.isfinite(X))
+        if bad.size:
+            t, j = (int(v) for v in bad[0])
+            raise DataShapeError(f"X_init[{i}] is not finite at frame {t}, entry {m.state_names[j]!r} "
+                                 f"({X[t, j]!r}): a starting point must be a real state")
+
+
 def solve_problem(problem: GraphProblem, config: SmootherConfig | None = None,
                   X_init: list[np.ndarray] | None = None, w_init=None) -> SmootherResult:
-    """Gauss-Newton on ``problem`` then marginals; see the module docstring."""
+    """Solve ``problem`` (see :class:`SmootherConfig` for the starts and :class:`OutlierRejection`
+    for the rounds), then marginals; every doubt goes to ``SmootherResult.warnings`` and, with
+    ``config.warn``, to a :class:`~mocap_graph.errors.MocapGraphWarning`."""
     cfg = config or SmootherConfig()
+    notes: list[str] = []
     with single_threaded_blas():
         t0 = time.perf_counter()
         if X_init is not None:
+            _check_X_init(problem, X_init)
             Xp, w = problem.initial_values(X_init, w_init)
             if w_init is None and problem.nWa:
                 w = np.asarray(X_init[0])[-1, problem.w_idx].copy()
-        elif cfg.init == "filter":
-            Xp, w = _filter_init(problem)
+            starts, failed = [_Start("given", Xp, w)], {}
         else:
-            Xp, w = problem.initial_values()
+            starts, failed = _candidate_starts(problem, STARTS if cfg.init == "auto" else (cfg.init,))
+            for name, why in failed.items():
+                notes.append(f"the {name!r} start could not be made ({why}); it was left out")
+        if not starts:
+            raise OptionError("no starting point could be made: " + "; ".join(failed.values()))
+        masks = [np.zeros((Y.shape[0], problem.model.n_sensors), dtype=bool) for Y in problem.Ys]
+        work = problem if cfg.robust is problem.robust else replace(problem, robust=cfg.robust)
+        if cfg.outliers is not None:
+            # set aside gross errors before any solve, at the start that fits best (objective
+            # without robust loss on everything: a 1e12 glitch would dominate any other measure)
+            first = min(starts, key=lambda s: _safe_objective(problem, s))
+            masks = detect_outliers(problem, first.Xp, first.w, cfg.outliers, cfg.outliers.screen_factor)
+            if any(mk.any() for mk in masks):
+                work = _without(problem, masks, cfg.robust)
+        scored = sorted(((_safe_objective(work, s), s) for s in starts), key=lambda fs: fs[0])
+        if not np.isfinite(scored[0][0]):
+            raise OptionError("the objective is not finite at any starting point ("
+                              + ", ".join(s.name for _, s in scored) + "): check the priors and the data")
+        start_objectives = {s.name: float(F) for F, s in scored}
         t_init = time.perf_counter() - t0
         t1 = time.perf_counter()
-        Xp, w, F, history, converged = _gauss_newton(problem, cfg, Xp, w)
-        restarts = []
-        chi2 = measurement_chi2(problem, Xp, w)
-        if X_init is None and cfg.init == "filter" and cfg.restart and chi2 > cfg.divergence_chi2:
-            Xr, wr = _filter_init(problem, reverse=True)
-            Xr, wr, Fr, hist_r, conv_r = _gauss_newton(problem, cfg, Xr, wr)
-            restarts.append({"init": "reverse filter", "objective": Fr, "first_objective": F,
-                             "first_chi2": chi2})
-            if cfg.verbose:
-                print(f"  smoother: chi2 per row {chi2:.3g} > {cfg.divergence_chi2:g}: restarted from a "
-                      f"reverse-time filter, objective {F:.6g} -> {Fr:.6g}", file=sys.stderr)
-            if Fr < F:
-                Xp, w, F, history, converged = Xr, wr, Fr, history + hist_r, conv_r
-                chi2 = measurement_chi2(problem, Xp, w)
+        best = scored[0][1]
+        run = _Run(problem, cfg, work, masks)
+        run.solve(best.Xp, best.w)
+        winner = best.name
+        chi2 = measurement_chi2(run.work, run.Xp, run.w)
+        restarts: list[dict] = []
+        if X_init is None and cfg.restart and chi2 > cfg.divergence_chi2:
+            first_F, first_chi2 = run.F, chi2
+            tried = {s.name for _, s in scored}
+            more, more_failed = _candidate_starts(problem, [n for n in STARTS if n not in tried])
+            failed.update(more_failed)
+            others = scored[1:] + sorted(((_safe_objective(run.work, s), s) for s in more), key=lambda fs: fs[0])
+            for _, other in others:
+                alt = _Run(problem, cfg, run.work, run.masks)
+                alt.solve(other.Xp, other.w, outlier_rounds=False)
+                chi2_o = measurement_chi2(alt.work, alt.Xp, alt.w)
+                restarts.append({"init": other.name, "objective": alt.F, "chi2": chi2_o,
+                                 "first_objective": first_F, "first_chi2": first_chi2})
+                if cfg.verbose:
+                    print(f"  smoother: chi2 per row {first_chi2:.3g} > {cfg.divergence_chi2:g}: tried the "
+                          f"{other.name!r} start, objective {first_F:.6g} -> {alt.F:.6g}", file=sys.stderr)
+                if alt.F < run.F:
+                    alt.history = run.history + alt.history
+                    run, winner, chi2 = alt, other.name, chi2_o
+            if winner != best.name:
+                notes.append(f"the solution from the {best.name!r} start fitted far worse than the noise "
+                             f"model (χ² per observed row {first_chi2:.3g} > {cfg.divergence_chi2:g}): "
+                             f"solved from the other starts, the {winner!r} start won (χ² {chi2:.3g})")
         t_solve = time.perf_counter() - t1
         t2 = time.perf_counter()
-        result = _finish(problem, Xp, w, F, cfg, history, converged)
+        result = _finish(run.work, run.Xp, run.w, run.F, cfg, run.history, run.converged)
         result.timings.update({"init": t_init, "solve": t_solve, "marginals": time.perf_counter() - t2})
-        result.info["restarts"] = restarts
-        result.info["measurement_chi2"] = chi2
+        n_samples = sum(int(np.count_nonzero(_sample_chi2(problem, i, x, run.w)[1])) for i, x in enumerate(run.Xp)) \
+            if problem.model.n_sensors else 0
+        n_out = sum(int(mk.sum()) for mk in run.masks)
+        result.info.update({
+            "restarts": restarts, "measurement_chi2": chi2, "start": winner,
+            "start_objectives": start_objectives, "failed_starts": failed,
+            "stop_reason": run.stop, "gradient_norm": _gradient_norm(run.work, run.Xp, run.w),
+            "outliers": run.masks, "outlier_rounds": run.rounds, "n_outliers": n_out,
+        })
+        if not run.converged:
+            notes.insert(0, f"the smoother did not converge: it stopped at the {run.stop} "
+                            f"({cfg.max_iter} iterations) with the objective still falling by more than "
+                            f"rel_tol={cfg.rel_tol:g} of itself; raise max_iter, or check the model and priors")
+        if chi2 > cfg.divergence_chi2:
+            notes.append(f"the fit is far worse than the noise model: measurement χ² per observed row "
+                         f"{chi2:.3g} > {cfg.divergence_chi2:g} (residuals about {np.sqrt(chi2):.2g}x the "
+                         "assumed noise): the model (tree, axes), the noise levels V or the data are wrong, "
+                         "or every start led to a poor local minimum")
+        if n_out:
+            per_sensor = np.sum([mk.sum(axis=0) for mk in run.masks], axis=0)
+            worst = np.argsort(-per_sensor)[:3]
+            snames = problem.model.sensor_names()
+            names = ", ".join(f"{snames[s]} ({int(per_sensor[s])})" for s in worst if per_sensor[s])
+            notes.append(f"{n_out} of {n_samples} sensor samples ({100 * n_out / max(n_samples, 1):.2g}%) "
+                         f"were treated as outliers and left out (most: {names}); see "
+                         "SmootherResult.outliers; SmootherConfig(outliers=None) keeps every sample")
+        if run.outliers_unsettled:
+            notes.append(f"the outlier set was still changing after {run.rounds} rounds "
+                         f"(OutlierRejection.max_rounds={cfg.outliers.max_rounds if cfg.outliers else 0})")
+        result.info["warnings"] = notes
+        if cfg.warn:
+            for msg in notes:
+                warnings.warn(msg, MocapGraphWarning, stacklevel=3)
         return result
 
 
+def _safe_objective(problem: GraphProblem, s: _Start) -> float:
+    try:
+        with np.errstate(all="ignore"):
+            F = problem.objective(s.Xp, s.w)
+    except (FloatingPointError, ValueError, np.linalg.LinAlgError):
+        return float("inf")
+    return F if np.isfinite(F) else float("inf")
+
+
+class _Run:
+    """One descent with its outlier rounds: the data ``base`` (nothing set aside), the current
+    problem ``work`` (flagged samples missing, maybe a Huber loss), the masks, the solution."""
+
+    def __init__(self, base: GraphProblem, cfg: SmootherConfig, work: GraphProblem, masks):
+        self.base, self.cfg, self.work, self.masks = base, cfg, work, masks
+        self.history: list[IterationRecord] = []
+        self.Xp: list[np.ndarray] = []
+        self.w = np.zeros(0)
+        self.F = float("inf")
+        self.converged = False
+        self.stop = ""
+        self.rounds = 0
+        self.outliers_unsettled = False
+
+    def _descend(self, Xp, w) -> None:
+        """Gauss-Newton on ``work``, unwrapping 2π jumps of hinge angles before and after."""
+        Xp, _ = _unwrap(self.work, Xp)
+        for _ in range(2):
+            Xp, w, F, hist, stop = _gauss_newton(self.work, self.cfg, Xp, w)
+            self.history += hist
+            Xp, changed = _unwrap(self.work, Xp)
+            if not changed:
+                break
+            F = self.work.objective(Xp, w)
+        self.Xp, self.w, self.F, self.stop = Xp, w, F, stop
+        self.converged = stop != STOP_MAX_ITER
+
+    def solve(self, Xp, w, outlier_rounds: bool = True) -> None:
+        """Descend from (Xp, w); then, with outlier rejection, the rounds of
+        :class:`OutlierRejection`: if any sample fails the gate (or was set aside at the start),
+        one descent with a Huber loss on every sample but the gross errors at the current
+        solution (so samples set aside at a poor start can come back), then Gaussian descents
+        without the flagged samples until the flagged set stops changing."""
+        cfg = self.cfg
+        self._descend(Xp, w)
+        rule = cfg.outliers
+        if rule is None or not outlier_rounds:
+            return
+        new = detect_outliers(self.base, self.Xp, self.w, rule)
+        self.rounds = 1
+        if not any(mk.any() for mk in new) and not any(mk.any() for mk in self.masks):
+            self.masks = new
+            return
+        gross = detect_outliers(self.base, self.Xp, self.w, rule, rule.screen_factor)
+        huber = cfg.robust if cfg.robust is not None else RobustLoss("huber", rule.huber_scale)
+        self.masks = gross
+        self.work = _without(self.base, gross, huber)
+        self._descend(self.Xp, self.w)
+        for _ in range(rule.max_rounds):
+            new = detect_outliers(self.base, self.Xp, self.w, rule)
+            self.rounds += 1
+            if self.work.robust is cfg.robust and _same(new, self.masks):
+                return
+            self.masks = new
+            self.work = _without(self.base, new, cfg.robust)
+            self._descend(self.Xp, self.w)
+        self.outliers_unsettled = not _same(detect_outliers(self.base, self.Xp, self.w, rule), self.masks)
+
+
+def _same(a: list[np.ndarray], b: list[np.ndarray]) -> bool:
+    return all(np.array_equal(x, y) for x, y in zip(a, b))
+
+
 def _gauss_newton(problem: GraphProblem, cfg: SmootherConfig, Xp, w):
-    """Gauss-Newton with backtracking on ``F``; returns (Xp, w, F, history, converged)."""
+    """Gauss-Newton with backtracking on ``F``; returns (Xp, w, F, history, stop reason)."""
     t1 = time.perf_counter()
     F = problem.objective(Xp, w)
     history: list[IterationRecord] = []
-    converged = cfg.max_iter == 0
+    stop = STOP_REL_TOL if cfg.max_iter == 0 else STOP_MAX_ITER
     for it in range(1, cfg.max_iter + 1):
         dX, dw, _, _ = solve_linear(problem, Xp, w)
         s = 1.0
         accepted = False
         for _ in range(cfg.max_halvings + 1):
             Xn, wn = problem.retract(Xp, w, dX, dw, s)
-            Fn = problem.objective(Xn, wn)
+            with np.errstate(all="ignore"):
+                Fn = problem.objective(Xn, wn)
             if Fn <= F:
                 accepted = True
                 break
             s *= 0.5
         if not accepted:
-            converged = True  # no descent along the Gauss-Newton direction: a (local) minimum
+            stop = STOP_NO_DESCENT
             break
         change = max([float(np.abs(d).max()) if d.size else 0.0 for d in dX] + [float(np.abs(dw).max()) if dw.size else 0.0]) * s
         dec = F - Fn
@@ -264,9 +703,37 @@ def _gauss_newton(problem: GraphProblem, cfg: SmootherConfig, Xp, w):
         if callable(cfg.callback):
             cfg.callback(rec)
         if dec <= cfg.rel_tol * max(1.0, abs(F)):
-            converged = True
+            stop = STOP_REL_TOL
             break
-    return Xp, w, F, history, converged
+    return Xp, w, F, history, stop
+
+
+def _gradient_norm(problem: GraphProblem, Xp_list: list[np.ndarray], w: np.ndarray, chunk: int = CHUNK) -> float:
+    """‖∇F‖ at (Xp, w), in the units of the states (chunk by chunk, as the solve linearises)."""
+    with single_threaded_blas():
+        grads: dict[int, np.ndarray] = {}
+
+        def add(g: gtsam.GaussianFactorGraph, keys) -> None:
+            vv = g.gradientAtZero()
+            for k in keys:
+                if vv.exists(k):
+                    grads[k] = grads.get(k, 0.0) + np.asarray(vv.at(k))
+
+        pw = problem.prior_factor_w(w)
+        if pw is not None:
+            g = gtsam.GaussianFactorGraph()
+            g.add(pw)
+            add(g, [W_KEY])
+        for i, X in enumerate(Xp_list):
+            T = X.shape[0]
+            keys = problem.frame_keys(i)
+            for a in range(0, T, chunk):
+                b = min(a + chunk, T)
+                g = gtsam.GaussianFactorGraph()
+                for f in problem.frame_factors(i, X, w, a, b):
+                    g.add(f)
+                add(g, [int(k) for k in keys[max(a - 1, 0):b]] + ([W_KEY] if problem.nWa else []))
+        return float(np.sqrt(sum(float(v @ v) for v in grads.values())))
 
 
 def _summary_on_w(g: gtsam.GaussianFactorGraph) -> gtsam.GaussianFactorGraph:
@@ -401,7 +868,8 @@ def _finish(problem: GraphProblem, Xp, w, F, cfg: SmootherConfig, history, conve
         est = Estimate(model=m, method="batch smoother", X=X, Err=np.sqrt(np.maximum(var, 0.0)),
                        residual=lin.residual, prediction=lin.prediction,
                        cost=problem.per_frame_cost(i, Xp[i], w), S_last=S_last,
-                       iterations=None, info={"mode": problem.mode, "trial": i})
+                       iterations=None, info={"mode": problem.mode, "trial": i,
+                                              "rotations": problem.rotations})
         estimates.append(est)
     ci = m.constant_indices
     W_full = problem.x0[ci].copy()
@@ -428,7 +896,8 @@ def smooth(model: KinematicModel, Y, priors: Priors, *, mode: int = 3,
     errors from the marginal covariances. ``X_init`` (T, nX) optionally replaces the filter
     initialisation."""
     cfg = config or SmootherConfig()
-    problem = GraphProblem.create(model, [Y], priors, mode=mode, robust=cfg.robust)
+    problem = GraphProblem.create(model, [Y], priors, mode=mode, robust=cfg.robust,
+                                  rotations=cfg.rotations)
     return solve_problem(problem, cfg, None if X_init is None else [np.asarray(X_init, float)])
 
 
@@ -438,5 +907,6 @@ def smooth_trials(model: KinematicModel, Ys, priors: Priors, *, mode: int = 3,
     graph sharing the constants. ``Ys``: list of (T_i, nY). Each trial's first frame gets the
     prior of ``priors`` on the time-varying entries; the constants' prior counts once."""
     cfg = config or SmootherConfig()
-    problem = GraphProblem.create(model, list(Ys), priors, mode=mode, robust=cfg.robust)
+    problem = GraphProblem.create(model, list(Ys), priors, mode=mode, robust=cfg.robust,
+                                  rotations=cfg.rotations)
     return solve_problem(problem, cfg)
