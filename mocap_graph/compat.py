@@ -30,10 +30,13 @@ from typing import overload
 import numpy as np
 
 from .errors import DataShapeError, OptionError
-from .filters import extended_kalman_filter, gauss_newton_filter
+from .filters import FilterConfig, extended_kalman_filter, gauss_newton_filter
 from .model import Category, KinematicModel
 from .priors import Priors, compressed_priors
 from .residuals import evaluate_residuals
+
+#: The original's filters: no outlier gating, the seed's additive rotation vector.
+_ORIGINAL = FilterConfig(gate=None, rotations="additive")
 
 __all__ = [
     "ToolboxInfo",
@@ -237,7 +240,7 @@ def residual(y, x, segment, map):
     model = _model_for(segment, map)
     y = np.asarray(y, float).ravel()
     x = np.asarray(x, float).ravel()
-    ev = evaluate_residuals(model, y[None, :], x[None, :])
+    ev = evaluate_residuals(model, y[None, :], x[None, :], rotations="additive")
     J = ev.jacobian[0][:, map.iA - 1]
     return ev.residual[0], ev.prediction[0], J
 
@@ -257,13 +260,13 @@ def _filter_args(Y, x0, S0, segment, map_, R, V):
 def estimate(Y, x0, S0, segment, map, info, R, V):
     """The Gauss-Newton filter (the original's ``estimate``) -> ``(X, Err, S, Res, Pred, Cost)``, toolbox-shaped."""
     model, Yt, pr = _filter_args(Y, x0, S0, segment, map, R, V)
-    return gauss_newton_filter(model, Yt, pr, mode=map.mode).to_toolbox()
+    return gauss_newton_filter(model, Yt, pr, mode=map.mode, config=_ORIGINAL).to_toolbox()
 
 
 def estimate_ekf(Y, x0, S0, segment, map, info, R, V):
     """The EKF (the original's ``estimate_ekf``) -> ``(X, Err, S, Res, Pred, Cost)``, toolbox-shaped."""
     model, Yt, pr = _filter_args(Y, x0, S0, segment, map, R, V)
-    return extended_kalman_filter(model, Yt, pr, mode=map.mode).to_toolbox()
+    return extended_kalman_filter(model, Yt, pr, mode=map.mode, config=_ORIGINAL).to_toolbox()
 
 
 def _split_options(options: dict, config_type):
@@ -286,6 +289,7 @@ def smooth(Y, x0, S0, segment, map, info, R, V, **options):
     from .graph import smooth as _smooth
 
     model, Yt, pr = _filter_args(Y, x0, S0, segment, map, R, V)
+    options.setdefault("rotations", "additive")  # the seed's rotation vector, as every compat function
     res = _smooth(model, Yt, pr, mode=map.mode, config=_split_options(options, SmootherConfig))
     return res.estimate.to_toolbox()
 
@@ -299,6 +303,7 @@ def estimate_incremental(Y, x0, S0, segment, map, info, R, V, **options):
     from .graph import estimate_incremental as _inc
 
     model, Yt, pr = _filter_args(Y, x0, S0, segment, map, R, V)
+    options.setdefault("rotations", "additive")  # the seed's rotation vector, as every compat function
     res = _inc(model, Yt, pr, mode=map.mode, config=_split_options(options, IncrementalConfig))
     return res.filtered.to_toolbox()
 

@@ -75,7 +75,7 @@ class FilterConfig:
     rel_tol: float = 0.01
     min_step: float = 1e-10
     step_factor: float = 0.1
-    rotations: str = "additive"
+    rotations: str = "manifold"
     gate: float | None = 1e-6
     max_gated: int = 20
     warn: bool = True

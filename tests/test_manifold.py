@@ -192,3 +192,44 @@ def test_additive_rotation_vector_loses_track_through_full_turns(turn_errors):
     # the filters would fail the acceptance criterion with additive rotations
     for k in ("gn", "ekf"):
         assert add[k] > 2.0 * turn_errors[(1, "additive")][k] or add[k] > 2.0 * turn_errors[(1, "manifold")][k]
+
+
+def test_incremental_solver_on_three_turns_matches_filter_and_smoother():
+    """The incremental solver with manifold rotations: with lag 0 its filtered orientations
+    track the 3-turn trial like the Gauss-Newton filter, and its backward pass like the batch
+    smoother (both well under the additive filter's error)."""
+    from mocap_graph.graph import IncrementalConfig, estimate_incremental
+
+    m, X, Y, pr = turning_trial(3)
+    inc = estimate_incremental(m, Y, pr, mode=1, config=IncrementalConfig(rotations="manifold"))
+    gn = gauss_newton_filter(m, Y, pr, mode=1, config=FilterConfig(rotations="manifold"))
+    e_f, e_s, e_gn = rms_angle_deg(inc.filtered, X), rms_angle_deg(inc.smoothed, X), rms_angle_deg(gn, X)
+    assert e_f <= 1.1 * e_gn and e_s <= e_f
+    assert e_s < 2.0
+    # orientation standard errors are tangent-space (radians about the body's axes): the
+    # per-axis errors are mostly within 1.96 of them
+    qe, qt = inc.smoothed.orientation("body"), mf.exp_quat(X[:, 3:6])
+    err = mf.log_quat(mf._qmul(mf.exp_quat(-mf.log_quat(qe)), qt))  # Log(R_estᵀ R_true)
+    se = inc.smoothed.orientation_stderr("body")
+    assert 0.85 <= np.mean(np.abs(err) <= 1.96 * se) <= 1.0
+
+
+def test_orientation_readers():
+    m, X, Y, pr = turning_trial(1, T=40)
+    est = gauss_newton_filter(m, Y, pr, mode=1, config=FilterConfig(rotations="manifold"))
+    q = est.orientation("body")
+    assert q.shape == (40, 4) and np.all(q[:, 0] >= 0)
+    np.testing.assert_allclose(np.linalg.norm(q, axis=1), 1.0, atol=1e-12)
+    # the joint's rotation is Exp of its three entries, whatever their wrapping
+    np.testing.assert_allclose(Rotation.from_quat(q[:, [1, 2, 3, 0]]).as_matrix(),
+                               _R(est.X[:, 3:6]), atol=1e-12)
+    # the torso only translates: world orientation = the joint's
+    np.testing.assert_allclose(est.orientation("body", world=True), q, atol=1e-12)
+    np.testing.assert_array_equal(est.orientation_stderr("body"), est.Err[:, 3:6])
+    assert est.rotations == "manifold"
+    with pytest.raises(Exception, match="translation joint"):
+        est.orientation("m1")
+    add = gauss_newton_filter(m, Y, pr, mode=1, config=FilterConfig(rotations="additive"))
+    assert add.rotations == "additive"
+    se_add = add.orientation_stderr("body")
+    assert se_add.shape == (40, 3) and np.all(np.isfinite(se_add))

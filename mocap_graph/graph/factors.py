@@ -158,7 +158,7 @@ class GraphProblem:
     # ------------------------------------------------------------------ construction
     @classmethod
     def create(cls, model: KinematicModel, Ys, priors: Priors, *, mode: int = 3,
-               robust: RobustLoss | None = None, rotations: str = "additive") -> GraphProblem:
+               robust: RobustLoss | None = None, rotations: str = "manifold") -> GraphProblem:
         """The problem of trials ``Ys`` (list of (T_i, nY)); ``rotations``: ``"manifold"`` or
         ``"additive"`` (module docstring)."""
         check_rotations(rotations)

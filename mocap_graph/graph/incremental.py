@@ -85,7 +85,7 @@ class IncrementalConfig:
     min_step: float = 1e-10
     polish_iterations: int = 0
     progress: int = 0
-    rotations: str = "additive"
+    rotations: str = "manifold"
 
     def __post_init__(self) -> None:
         check_rotations(self.rotations)
