@@ -18,7 +18,8 @@ both and their ratios, wall times. Then the acceptance lines (:func:`acceptance`
 
 **Outlier study** (:func:`run_outlier_study`). On the 3-link arm (``simulate_three_link``,
 400 frames) and the hand (ratio 50): joint-angle RMSE (time-varying angular entries, rad) of
-the default smoother and of the plain Gaussian smoother (``SmootherConfig(robust=None)``) on the
+the default smoother and of the plain Gaussian smoother (``SmootherConfig(robust=None,
+outliers=None)``: no robust loss, no outlier rejection) on the
 clean data, on data with 5% of the marker samples replaced by gross errors (10x the noise to
 50 mm) plus two 1 s label swaps of neighbouring markers (:func:`mocap_graph.validation.corrupt`),
 and with a single glitch of 1e3, 1e6, 1e12 in one sample (:func:`mocap_graph.validation.glitch`).
@@ -31,6 +32,7 @@ machine, rows, acceptance, total_seconds).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import statistics
 import sys
@@ -188,6 +190,14 @@ def _smooth_safely(model, Y, priors, config=None) -> dict:
                 converged=bool(res.converged), iterations=len(res.history))
 
 
+def plain_gaussian_config() -> mg.SmootherConfig:
+    """The smoother without any outlier handling: no robust loss and, where the smoother has
+    one, no outlier rejection (``SmootherConfig(robust=None, outliers=None)``)."""
+    names = {f.name for f in dataclasses.fields(mg.SmootherConfig)}
+    extra = {"outliers": None} if "outliers" in names else {}
+    return mg.SmootherConfig(robust=None, **extra)
+
+
 def outlier_trial(problem: str, seed: int, n_frames: int | None = None) -> dict:
     """Clean, corrupted and glitched data of one seeded trial of ``problem`` ("arm" or "hand"):
     joint-angle RMSE (rad) of the default and of the plain Gaussian smoother."""
@@ -201,7 +211,7 @@ def outlier_trial(problem: str, seed: int, n_frames: int | None = None) -> dict:
                                swap_duration=1.0, seed=20_000 + seed)
     row: dict = dict(problem=problem, seed=seed, frames=int(sim.Y.shape[0]),
                      corrupted_samples=int(omask.sum()), corrupted_fraction=float(omask.mean()))
-    gauss = mg.SmootherConfig(robust=None)
+    gauss = plain_gaussian_config()
     for label, Y in (("clean", sim.Y), ("corrupted", Y_bad)):
         for who, cfg in (("default", None), ("gaussian", gauss)):
             r = _smooth_safely(model, Y, priors, cfg)
