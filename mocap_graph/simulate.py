@@ -322,10 +322,13 @@ def five_finger_hand() -> HandSetup:
     ``thumb_base.pronation.angle``.
 
     Anatomy: finger bones 21-48 mm, markers 5.5-9 mm dorsal of the bone (the distal one at 60%
-    of the distal phalanx). What the markers cannot determine (the prior does): each tip
-    marker's offset about the last hinge trades off against that hinge's zero (one marker on the
-    distal phalanx), and the hand frame's origin against every offset in it (all of them are
-    estimated) — the smoother's unidentifiable valleys of a real hand recording.
+    of the distal phalanx). What no movement determines (``observability(model)``: full system
+    identification fails with a 9-dimensional null space; the prior decides): each tip
+    marker's offset about the last hinge trades off against that hinge's zero (5 directions: one
+    marker on the distal phalanx); the hand frame's origin against every offset in it (3: all of
+    them are estimated, the base translation compensates); and a turn of the hand frame about
+    its z axis against the zeros of the four abduction hinges and the thumb's direction (1) —
+    the gauge freedoms of a real hand recording with every offset estimated.
     """
     segs = [Segment("world", None),
             Segment("hand_position", "world", "translation", category="time-varying"),

@@ -156,3 +156,20 @@ def test_three_link_unchanged_by_the_refactor():
     noise = sim.Y - sim.Y_clean
     pos = arm.model.sensor_y_rows(0)
     assert np.std(noise[:, pos]) == pytest.approx(arm.datV, rel=0.3)
+
+
+def test_hand_null_space_is_the_gauges_only():
+    """Full system identification leaves exactly the documented freedoms: 5 tip offsets against
+    their last hinge's zero, 3 for the hand frame's origin, 1 for its turn about z."""
+    m = five_finger_hand().model
+    full = mg.observability(m).full
+    assert not full.passed and full.null_space.shape[1] == 9
+    names = full.parameter_names
+    N = full.null_space
+    for f in HAND_FINGERS:  # each tip offset's x/z lies in the null space
+        for c in ("x", "z"):
+            i = names.index(f"{f}_tip.offset.{c}")
+            assert np.linalg.norm(N[i]) > 0.1
+        # bone lengths are determined: (almost) orthogonal to the null space
+        b = "metacarpal" if f == "thumb" else "proximal"
+        assert np.linalg.norm(N[names.index(f"{f}_{b}.length.x")]) < 1e-6
