@@ -146,8 +146,10 @@ def test_robust_loss_resists_outliers():
                 for r in range(m.sensor_y_rows(i).start, m.sensor_y_rows(i).stop)]
     hit = rng.random(Y.shape[0]) < 0.1
     Y[np.ix_(hit, pos_rows[:3])] += 25.0  # gross outliers on one marker in 10% of frames
-    plain = smooth(m, Y, pr)
-    robust = smooth(m, Y, pr, config=SmootherConfig(robust=RobustLoss("huber", 2.0)))
+    # outliers=None: the robust loss alone (the default outlier rejection would set the gross
+    # errors aside before either solve)
+    plain = smooth(m, Y, pr, config=SmootherConfig(outliers=None))
+    robust = smooth(m, Y, pr, config=SmootherConfig(robust=RobustLoss("huber", 2.0), outliers=None))
     tv = m.time_varying_indices
     err = lambda e: np.sqrt(np.mean((e.X[:, tv] - sim.X_true[:, tv]) ** 2))
     assert err(robust.estimate) < 0.7 * err(plain.estimate)
