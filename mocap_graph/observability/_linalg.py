@@ -139,43 +139,45 @@ def orthonormalize(N: np.ndarray, tol: float = 1e-12) -> np.ndarray:
     return np.array(out).T if out else np.zeros((N.shape[0], 0))
 
 
-def canonical_basis(N: np.ndarray, tol: float = 1e-9) -> np.ndarray:
-    """A basis of span(N) (n, k) that depends only on the subspace, not on how it was computed.
+def canonical_basis(N: np.ndarray, tol: float = 1e-9, pivot_tol: float = 1e-6) -> np.ndarray:
+    """An orthonormal basis of span(N) (n, k) that depends only on the subspace, not on how it
+    was computed.
 
-    The reduced row echelon form of ``Nᵀ`` is unique for a subspace: its rows are the basis,
-    ordered by pivot (the first parameter each direction involves, in state order), each row
-    normalised to unit length and signed so that its largest-magnitude loading is positive.
-    Entries below ``tol`` (relative) are set to exactly zero, so a parameter a direction does not
-    involve shows a zero loading.
+    With ``P`` the orthogonal projector onto the subspace (unique), the parameters are visited
+    in state order and each one whose unit vector projects onto what is left of the subspace
+    with norm above ``pivot_tol`` gives the next basis vector, that projection normalised; it is
+    then removed from the subspace (deflation). So the first direction is the one most aligned
+    with the first parameter the subspace involves, the next the one most aligned with the next
+    such parameter among the directions orthogonal to it, and so on. Unlike a reduced row
+    echelon form, no small pivot is ever divided by, so the basis stays orthonormal on large,
+    ill-conditioned subspaces. Loadings below ``tol`` of a direction's largest are set to exactly
+    zero (a parameter the direction does not involve shows 0); each direction is signed so its
+    largest loading is positive.
     """
     N = np.asarray(N, float)
     n, k = N.shape
     if k == 0:
         return np.zeros((n, 0))
-    M = orthonormalize(N).T.copy()  # (k, n) rows span the subspace
-    k = M.shape[0]
-    row = 0
+    R = orthonormalize(N)  # (n, r) orthonormal basis of what is left of the subspace
+    out: list[np.ndarray] = []
     for col in range(n):
-        if row == k:
+        if R.shape[1] == 0:
             break
-        piv = row + int(np.argmax(np.abs(M[row:, col])))
-        if abs(M[piv, col]) <= tol:
-            M[row:, col] = 0.0
+        a = R[col].copy()  # P e_col = R a
+        na = float(np.linalg.norm(a))
+        if na <= pivot_tol:
             continue
-        M[[row, piv]] = M[[piv, row]]
-        M[row] /= M[row, col]
-        for r in range(k):
-            if r != row:
-                M[r] -= M[r, col] * M[row]
-        row += 1
-    M = M[:row]
-    # zero the loadings negligible against the row's largest (at least its pivot, 1), so a row is
-    # never zeroed out whatever the other rows' magnitudes
-    big = np.abs(M).max(axis=1, keepdims=True)
-    M[np.abs(M) <= tol * big] = 0.0
-    M /= np.linalg.norm(M, axis=1, keepdims=True)
-    M *= largest_loading_sign(M.T)[:, None]
-    return M.T
+        a /= na
+        out.append(R @ a)
+        # deflate: an orthonormal basis of span(R) ∩ (R a)⟂ is R times a basis of a⟂
+        H = np.linalg.qr(a[:, None], mode="complete")[0]
+        R = R @ H[:, 1:]
+    C = np.array(out).T
+    big = np.abs(C).max(axis=0, keepdims=True)
+    C[np.abs(C) <= tol * big] = 0.0
+    C /= np.linalg.norm(C, axis=0, keepdims=True)
+    C *= largest_loading_sign(C)[None, :]
+    return C
 
 
 def largest_loading_sign(V: np.ndarray, tie: float = 1e-9) -> np.ndarray:

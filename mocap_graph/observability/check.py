@@ -205,9 +205,9 @@ class TestResult:
     """Outcome of one test.
 
     ``null_space`` (n, k) is an orthonormal basis, canonical (see :func:`canonical_basis`: the
-    reduced row echelon basis, Gram-Schmidt in pivot order); ``k = 0`` when the test passes.
-    ``parameter_names`` (n,) name its rows. ``directions`` are the canonical (echelon) directions,
-    named. ``sample`` is the failing sample for tests 1 and 2 (None otherwise); ``parameter_set``
+    subspace's projections of the parameters' unit vectors, in state order, deflated); ``k = 0``
+    when the test passes. ``parameter_names`` (n,) name its rows. ``directions`` are the same
+    canonical directions, named. ``sample`` is the failing sample for tests 1 and 2 (None otherwise); ``parameter_set``
     the parameter set the null space was taken from. ``singular_values`` are the scaled singular
     values of the matrix whose null space was taken (largest first; see the rank decision rule in
     the module docstring). ``applicable`` is False when the model has nothing for the test to
