@@ -391,3 +391,20 @@ def test_five_finger_hand_weakest_directions_orthonormal():
     assert subspace_distance(V[:, :9], structural.null_space) < 1e-5
     gauge = [d for d in structural.directions if d.compensation_names]
     assert len(gauge) == 9 and all("gauge freedom" in d.explanation for d in gauge)
+
+
+def test_canonical_basis_large_ill_conditioned_subspace():
+    """Regression: the echelon form divided by tiny pivots and returned nearly dependent
+    directions for a 159-dim null space (OpenSim gait model). The basis must stay orthonormal,
+    span the subspace and not depend on the input basis."""
+    from mocap_graph.observability._linalg import canonical_basis
+
+    rng = np.random.default_rng(1)
+    n, k = 300, 150
+    B = rng.normal(size=(n, k)) * np.logspace(-6, 3, n)[:, None]  # loadings over 9 decades
+    C1 = canonical_basis(B)
+    C2 = canonical_basis(B @ rng.normal(size=(k, k)))
+    assert C1.shape == (n, k)
+    np.testing.assert_allclose(C1.T @ C1, np.eye(k), atol=1e-8)
+    assert subspace_distance(C1, B) < 1e-8
+    np.testing.assert_allclose(C1, C2, atol=1e-7)
