@@ -80,7 +80,9 @@ def main(argv=None) -> dict:
 
     # 5. The same with the Pythonic API: named estimates, shared engine.
     priors = mg.compressed_priors(model, dt, datS, datR, datV, ratio, x0=x0)
-    gn = mg.gauss_newton_filter(model, sim.Y, priors, mode=mode)
+    # (FilterConfig(gate=None): the original fits every sample; the Pythonic default leaves out
+    # samples its innovation gate rejects, so it is not the same arithmetic)
+    gn = mg.gauss_newton_filter(model, sim.Y, priors, mode=mode, config=mg.FilterConfig(gate=None))
     sm = mg.smooth(model, sim.Y, priors, mode=mode)
     assert np.allclose(gn.X.T, X) and np.allclose(sm.estimate.X.T, X_sm)
     tilt, tilt_se = sm.calibration()["quat.angle"]

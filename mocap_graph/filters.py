@@ -120,7 +120,7 @@ def _quad(a, M):
 @njit(cache=True)
 def _filter_kernel(Y, x0, S0, Rn, V, block, zero_cols, parent, joint, axis, x_start, x_end,
                    col_of, col_end, sens_seg, sens_type, y_start, r_start, ekf, max_iter, rel_tol,
-                   min_step, step_factor, rot_b, gate, max_gated):
+                   min_step, step_factor, rot_b, gate, gate_median, max_gated):
     """The per-frame loop. The algebra (prior, Hessian, inverses) lives on the state entries
     ``block`` (nb,); every other entry keeps its value from ``x0`` (see :func:`run_filter`).
     ``zero_cols`` lists positions within ``block`` of inactive entries whose Jacobian columns are
@@ -149,6 +149,8 @@ def _filter_kernel(Y, x0, S0, Rn, V, block, zero_cols, parent, joint, axis, x_st
     n_sens = r_start.size
     Gated = np.zeros((T, n_sens), dtype=np.bool_)
     gated_run = np.zeros(n_sens, dtype=np.int64)
+    recent = np.zeros((n_sens, _GATE_WINDOW))  # last normalised innovations d² of each sensor
+    n_recent = np.zeros(n_sens, dtype=np.int64)
     gating = False
     for si in range(n_sens):
         if np.isfinite(gate[si]):
@@ -182,7 +184,8 @@ def _filter_kernel(Y, x0, S0, Rn, V, block, zero_cols, parent, joint, axis, x_st
                        sens_type, y_start, r_start, True, r, pred, J, p, q, Rw, Jp, Jw)
         obs = ~np.isnan(r)
         if gating:
-            _gate_sensors(r, J, P, V, obs, r_start, zero_cols, gate, max_gated, gated_run, Gated[t])
+            _gate_sensors(r, J, P, V, obs, r_start, zero_cols, gate, gate_median, max_gated, gated_run,
+                          recent, n_recent, Gated[t])
         idx = np.flatnonzero(obs)
         Obs[t] = obs
         if not have_vinv or not np.array_equal(obs, obs_prev):
@@ -291,15 +294,23 @@ def _filter_kernel(Y, x0, S0, Rn, V, block, zero_cols, parent, joint, axis, x_st
     return X, Err, Res, Pred, Cost, S, Iters, Obs, Gated
 
 
+#: Frames of recent innovations per sensor whose median scales the gate (see _gate_sensors).
+_GATE_WINDOW = 25
+
+
 @njit(cache=True)
-def _gate_sensors(r, J, P, V, obs, r_start, zero_cols, gate, max_gated, gated_run, gated_t):
+def _gate_sensors(r, J, P, V, obs, r_start, zero_cols, gate, gate_median, max_gated, gated_run,
+                  recent, n_recent, gated_t):
     """Innovation gating at the prior mean: sensor s is left out of this frame when
 
-        d² = r_sᵀ (J_s P J_sᵀ + V_ss)⁻¹ r_s > gate[s]
+        d² = r_sᵀ (J_s P J_sᵀ + V_ss)⁻¹ r_s > c_s · gate[s],
+        c_s = max(1, median(d² over the sensor's last _GATE_WINDOW frames) / gate_median[s])
 
-    (over its observed rows; ``gate`` = the χ² quantile of its rows at the tail probability), so
-    a gross error cannot drag the state away. A sensor rejected for more than ``max_gated``
-    frames in a row is accepted again: then it is the state that is wrong, not the sensor."""
+    (over its observed rows; ``gate`` = the χ² quantile of its rows at the tail probability,
+    ``gate_median`` the χ² median), so a gross error cannot drag the state away, while a motion
+    or noise model that is simply too tight (innovations persistently larger than predicted)
+    scales the gate up instead of rejecting good data. A sensor rejected for more than
+    ``max_gated`` frames in a row is accepted again: then it is the state that is wrong."""
     nR = r.size
     nb = J.shape[1]
     n_sens = r_start.size
@@ -328,7 +339,14 @@ def _gate_sensors(r, J, P, V, obs, r_start, zero_cols, gate, max_gated, gated_ru
             for b in range(m):
                 Sinn[a, b] += V[rows[a], rows[b]]
         d2 = rs @ np.linalg.solve(Sinn, rs)
-        if d2 > gate[si] or not np.isfinite(d2):
+        c = 1.0
+        k = min(n_recent[si], recent.shape[1])
+        if k > 0:
+            c = max(1.0, np.median(recent[si, :k]) / gate_median[si])
+        if np.isfinite(d2):
+            recent[si, n_recent[si] % recent.shape[1]] = d2
+            n_recent[si] += 1
+        if d2 > c * gate[si] or not np.isfinite(d2):
             if gated_run[si] < max_gated:
                 for a in range(m):
                     obs[rows[a]] = False
@@ -390,16 +408,19 @@ def run_filter(model: KinematicModel, Y, priors: Priors, *, mode: int = 3, ekf: 
     rot_b = (rotation_triplets(block, model.x_start[model.joint == 4]) if cfg.rotations == "manifold"
              else np.zeros(0, np.int64))
     gate = np.full(model.n_sensors, np.inf)
+    gate_median = np.ones(model.n_sensors)
     if cfg.gate is not None and model.n_sensors:
         from scipy.stats import chi2
 
-        gate[:] = chi2.isf(cfg.gate, np.diff(np.append(model.r_start, model.nR)))
+        rows = np.diff(np.append(model.r_start, model.nR))
+        gate[:] = chi2.isf(cfg.gate, rows)
+        gate_median[:] = chi2.ppf(0.5, rows)
     with single_threaded_blas():
         X, Err_b, Res, Pred, Cost, S_b, Iters, Obs, Gated = _filter_kernel(
             Y, pr.x0, pr.S0, pr.R, pr.V, block, zero_cols, k.parent, k.joint, k.axis, k.x_start,
             k.x_end, col_of, col_end, k.sensor_segments, k.sensor_type, k.y_start, k.r_start, bool(ekf),
             int(cfg.max_iter), float(cfg.rel_tol), float(cfg.min_step), float(cfg.step_factor), rot_b,
-            gate, int(cfg.max_gated))
+            gate, gate_median, int(cfg.max_gated))
     if block.size == model.nX:
         return FilterOutput(X, Err_b, Res, Pred, Cost, S_b, Iters, Obs, Gated)
     # reassemble the full covariance: the inactive block grew by R each frame, no cross terms

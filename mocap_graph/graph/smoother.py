@@ -89,7 +89,7 @@ class OutlierRejection:
 
     tail: float = 1e-6
     huber_scale: float = 3.0
-    screen_factor: float = 100.0
+    screen_factor: float = 1e4
     max_rounds: int = 4
 
     def __post_init__(self) -> None:
