@@ -15,7 +15,9 @@ against all threads while a parallel load runs.
    loop (its BLAS with all threads) for at most ``--load-seconds``; meanwhile the EKF and the
    Gauss-Newton filter run on the hand data (``--filter-frames``) with BLAS limited to one
    thread (``threadpoolctl.threadpool_limits(1, "blas")``) and with all threads (the default),
-   best of ``--repeats`` runs each. The load process is killed at the end (by its pid).
+   best of ``--repeats`` runs each, after a quiet baseline (all threads, no load). The load
+   runs for ``--load-seconds`` or 8x the quiet measurement, whichever is longer, and is killed
+   at the end (by its pid).
 
 Prints a table and writes JSON (``machine`` as in ``bench/run.py``).
 """
@@ -100,6 +102,10 @@ def filters_under_load(n_frames: int, load_seconds: float, repeats: int, seed: i
     mg.extended_kalman_filter(m, sim.Y[:200], priors)
     blas_threads = [i.get("num_threads") for i in threadpool_info() if i.get("user_api") == "blas"]
     quiet = _filters(m, sim.Y, priors, repeats)
+    # the load must outlast both measurements (each filter slows down under it): bound it by
+    # ``load_seconds`` or 8x the quiet time, whichever is longer; it is killed when done anyway
+    need = 8.0 * 2 * repeats * sum(v["seconds"] for v in quiet.values()) + 10.0
+    load_seconds = max(load_seconds, need)
     load = subprocess.Popen([sys.executable, "-c", LOAD_CODE, str(load_seconds)],
                             stdout=subprocess.PIPE, text=True)
     try:
