@@ -314,6 +314,9 @@ def main(argv=None) -> dict:
     ap.add_argument("--settings", default="ratio50,original")
     ap.add_argument("--outlier-trials", type=int, default=3)
     ap.add_argument("--no-outliers", action="store_true")
+    ap.add_argument("--outlier-problems", default="arm,hand", help="comma-separated: arm, hand")
+    ap.add_argument("--outlier-frames", type=int, default=None,
+                    help="frames of the hand in the outlier study (default: --frames)")
     ap.add_argument("--no-trust", action="store_true", help="only the outlier study")
     ap.add_argument("--out", default=str(ROOT / "bench" / "results" / "trust_study.json"))
     args = ap.parse_args(argv)
@@ -336,7 +339,9 @@ def main(argv=None) -> dict:
     if not args.no_outliers:
         print("\noutlier study: joint-angle RMSE default / plain Gaussian smoother; glitch = change "
               "of the default smoother's RMSE", flush=True)
-        out = run_outlier_study(args.outlier_trials, hand_frames=args.frames, progress=True)
+        out = run_outlier_study(args.outlier_trials, hand_frames=args.outlier_frames or args.frames,
+                                problems=tuple(p for p in args.outlier_problems.split(",") if p),
+                                progress=True)
         report["outliers"] = out
         print(f"({out['seconds']:.0f} s)")
     checks = report.get("trust", {}).get("acceptance", []) + report.get("outliers", {}).get("acceptance", [])
