@@ -199,3 +199,14 @@ def test_broad_real_orientation_gaps_filled_by_smoother(data_dir):
     assert held.sum() > 900 and s.converged
     assert rms_s < 0.5 * rms_f
     assert rms_s < 1.0
+
+
+def test_geodesic_acceleration_reaches_the_same_optimum():
+    """The accelerated steps (opt-in) end at the plain Gauss-Newton solution: same objective and
+    states, on the 3-link arm."""
+    arm, sim, pr = mg.simulate_three_link(200, 3)
+    plain = smooth(arm.model, sim.Y, pr, config=SmootherConfig(rel_tol=1e-10, max_iter=100))
+    acc = smooth(arm.model, sim.Y, pr, config=SmootherConfig(rel_tol=1e-10, max_iter=100, acceleration=True))
+    assert plain.converged and acc.converged
+    assert acc.objective == pytest.approx(plain.objective, rel=1e-7)
+    assert np.allclose(acc.estimate.X, plain.estimate.X, atol=1e-4 * (1 + np.abs(plain.estimate.X).max()))

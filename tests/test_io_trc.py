@@ -28,7 +28,7 @@ def _write_trc(path, labels, Y, rate=100.0, units="mm", gaps=()):
             else:
                 fields += [f"{v:.6f}" for v in Y[t, 3 * m:3 * m + 3]]
         lines.append("\t".join(fields))
-    path.write_text("\n".join(lines) + "\n")
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
 
 
 def test_trc_synthetic_roundtrip_with_gaps(tmp_path):

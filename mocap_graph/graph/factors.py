@@ -457,15 +457,19 @@ class GraphProblem:
         return c
 
     # ------------------------------------------------------------------ bulk linearisation
-    def prior_factor_w(self, w: np.ndarray) -> gtsam.JacobianFactor | None:
-        """The constants' prior ``‖L_w⁻¹ δW - b‖²`` linearised at ``w`` (None without constants)."""
+    def prior_factor_w(self, w: np.ndarray, rhs: np.ndarray | None = None) -> gtsam.JacobianFactor | None:
+        """The constants' prior ``‖L_w⁻¹ δW - b‖²`` linearised at ``w`` (None without constants);
+        ``b = -e_w``, or ``-rhs`` when given (same Jacobian, another right-hand side)."""
         if not self.nWa:
             return None
         e_w, _ = self.prior_terms(np.zeros(self.nPa), w)
+        if rhs is not None:
+            e_w = np.asarray(rhs, float)
         Jw = self.prior_jacobians(np.zeros(self.nPa), w)[0]
         return gtsam.JacobianFactor(W_KEY, np.ascontiguousarray(Jw), -e_w, gtsam.noiseModel.Unit.Create(self.nWa))
 
-    def frame_factors(self, trial: int, Xp: np.ndarray, w: np.ndarray, start: int, stop: int) -> list:
+    def frame_factors(self, trial: int, Xp: np.ndarray, w: np.ndarray, start: int, stop: int,
+                      rhs: dict | None = None) -> list:
         """``JacobianFactor`` s of frames ``start .. stop-1`` of a trial, linearised at (Xp, w).
 
         Frame ``t > 0`` has a Brownian factor ``[-L_Q⁻¹, L_Q⁻¹]`` on (X_{t-1}, X_t) and a
@@ -474,6 +478,10 @@ class GraphProblem:
         Brownian rows apart from the measurement rows saves storing and eliminating a zero
         block on W: 11% per iteration on the hand.) Only frames ``start-1 .. stop-1`` are
         evaluated, so a trial can be linearised chunk by chunk in bounded memory.
+
+        ``rhs``: the same Jacobians with other right-hand sides ``b = -rhs[...]`` instead of the
+        residuals: ``{"meas": (T, nR), "brown": (T-1, nPa), "prior_c": (nPa,)}`` of this trial
+        (the smoother's second solve for the geodesic acceleration).
         """
         npa, nwa, nR = self.nPa, self.nWa, self.model.nR
         keys = self.frame_keys(trial)
@@ -482,16 +490,19 @@ class GraphProblem:
         lin = self.evaluate_block(self.Ys[trial][start:stop], wh, Xp[start:stop], w)
         unit_m = gtsam.noiseModel.Unit.Create(nR)
         if npa == 0:
-            return [gtsam.JacobianFactor(W_KEY, lin.B_meas[i], -lin.e_meas[i], unit_m) for i in range(stop - start)]
+            e_m = lin.e_meas if rhs is None else rhs["meas"][start:stop]
+            return [gtsam.JacobianFactor(W_KEY, lin.B_meas[i], -e_m[i], unit_m) for i in range(stop - start)]
         out = []
-        b_meas = -lin.e_meas
+        b_meas = -lin.e_meas if rhs is None else -rhs["meas"][start:stop]
         first = max(start, 1)
         # frames first..stop-1
         e_brown, A_prev, A_next = self.brownian(Xp[first - 1:stop], jacobian=True)
-        b_brown = -e_brown
+        b_brown = -e_brown if rhs is None else -rhs["brown"][first - 1:stop - 1]
         unit_b = gtsam.noiseModel.Unit.Create(npa)
         if start == 0:
             _, e_c = self.prior_terms(Xp[0], w)
+            if rhs is not None:
+                e_c = rhs["prior_c"]
             _, Jcp, Jcw = self.prior_jacobians(Xp[0], w)
             A0 = np.vstack([Jcp, lin.A_meas[0]])
             b0 = np.concatenate([-e_c, b_meas[0]])

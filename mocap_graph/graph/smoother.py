@@ -151,7 +151,10 @@ class SmootherConfig:
     :class:`~mocap_graph.errors.MocapGraphWarning` for every doubt recorded in
     ``SmootherResult.warnings``; ``verbose``: one line per iteration on stderr;
     ``callback(IterationRecord)`` after each iteration; ``rotations``: ``"manifold"`` (rotation
-    joints on SO(3), ``docs/rotations.md``) or ``"additive"`` (the seed's rotation vector).
+    joints on SO(3), ``docs/rotations.md``) or ``"additive"`` (the seed's rotation vector);
+    ``acceleration`` (False): add the geodesic acceleration to each Gauss-Newton step
+    (:func:`geodesic_acceleration`; one more linear solve per iteration — on the synthetic
+    five-finger hand it did not reduce the iterations, so it is off by default).
     """
 
     max_iter: int = 50
@@ -167,6 +170,7 @@ class SmootherConfig:
     verbose: bool = False
     callback: object = None
     rotations: str = "manifold"
+    acceleration: bool = False
 
     def __post_init__(self) -> None:
         from ..kinematics import check_rotations
@@ -636,26 +640,19 @@ class _Run:
         self.converged = stop != STOP_MAX_ITER
 
     def solve(self, Xp, w, outlier_rounds: bool = True) -> None:
-        """Descend from (Xp, w); then, with outlier rejection, the rounds of
-        :class:`OutlierRejection`: if any sample fails the gate (or was set aside at the start),
-        one descent with a Huber loss on every sample but the gross errors at the current
-        solution (so samples set aside at a poor start can come back), then Gaussian descents
-        without the flagged samples until the flagged set stops changing."""
+        """Descend from (Xp, w). With outlier rejection, the rounds of :class:`OutlierRejection`:
+        a first descent with a Huber loss on every sample but the gross errors set aside at the
+        start (a plain Gaussian descent from a contaminated start spreads each error over its
+        neighbours and then blames the wrong samples), then Gaussian descents without the
+        samples that fail the gate at the current solution, until that set stops changing."""
         cfg = self.cfg
-        self._descend(Xp, w)
         rule = cfg.outliers
         if rule is None or not outlier_rounds:
+            self._descend(Xp, w)
             return
-        new = detect_outliers(self.base, self.Xp, self.w, rule)
-        self.rounds = 1
-        if not any(mk.any() for mk in new) and not any(mk.any() for mk in self.masks):
-            self.masks = new
-            return
-        gross = detect_outliers(self.base, self.Xp, self.w, rule, rule.screen_factor)
         huber = cfg.robust if cfg.robust is not None else RobustLoss("huber", rule.huber_scale)
-        self.masks = gross
-        self.work = _without(self.base, gross, huber)
-        self._descend(self.Xp, self.w)
+        self.work = _without(self.base, self.masks, huber)
+        self._descend(Xp, w)
         for _ in range(rule.max_rounds):
             new = detect_outliers(self.base, self.Xp, self.w, rule)
             self.rounds += 1
@@ -679,10 +676,21 @@ def _gauss_newton(problem: GraphProblem, cfg: SmootherConfig, Xp, w):
     stop = STOP_REL_TOL if cfg.max_iter == 0 else STOP_MAX_ITER
     for it in range(1, cfg.max_iter + 1):
         dX, dw, _, _ = solve_linear(problem, Xp, w)
+        acc = geodesic_acceleration(problem, Xp, w, dX, dw) if cfg.acceleration else None
+        if acc is not None:
+            aX, aw = acc
+            size_d = np.sqrt(sum(float(np.sum(d**2)) for d in dX) + float(dw @ dw))
+            size_a = np.sqrt(sum(float(np.sum(a**2)) for a in aX) + float(aw @ aw))
+            if not 2.0 * size_a <= ACCEL_ALPHA * size_d:
+                acc = None
         s = 1.0
         accepted = False
         for _ in range(cfg.max_halvings + 1):
-            Xn, wn = problem.retract(Xp, w, dX, dw, s)
+            if acc is None:
+                Xn, wn = problem.retract(Xp, w, dX, dw, s)
+            else:  # along the parabola t δ + ½ t² a
+                Xn, wn = problem.retract(Xp, w, [s * d + 0.5 * s * s * a for d, a in zip(dX, aX)],
+                                         s * dw + 0.5 * s * s * aw, 1.0)
             with np.errstate(all="ignore"):
                 Fn = problem.objective(Xn, wn)
             if Fn <= F:
@@ -748,7 +756,67 @@ def _summary_on_w(g: gtsam.GaussianFactorGraph) -> gtsam.GaussianFactorGraph:
     return out
 
 
-def solve_linear(problem: GraphProblem, Xp: list[np.ndarray], w: np.ndarray, chunk: int = CHUNK):
+def _trial_rhs(rhs: dict | None, i: int) -> dict | None:
+    return None if rhs is None else {k: rhs[k][i] for k in ("meas", "brown", "prior_c")}
+
+
+def whitened_residuals(problem: GraphProblem, Xp_list: list[np.ndarray], w: np.ndarray) -> dict:
+    """Every whitened residual of the objective at (Xp, w), robust-weighted as the solver sees
+    them: ``{"meas": [(T_i, nR)], "brown": [(T_i - 1, nPa)], "prior_c": [(nPa,)], "prior_w":
+    (nWa,)}``; ``F = ½ Σ ‖e‖²`` without a robust loss."""
+    out: dict = {"meas": [], "brown": [], "prior_c": []}
+    out["prior_w"] = problem.prior_terms(np.zeros(problem.nPa), w)[0]
+    for i, X in enumerate(Xp_list):
+        out["meas"].append(problem.evaluate(i, X, w, jacobian=False).e_meas)
+        if problem.nPa:
+            out["brown"].append(problem.brownian(X) if X.shape[0] > 1 else np.zeros((0, problem.nPa)))
+            out["prior_c"].append(problem.prior_terms(X[0], w)[1])
+        else:
+            out["brown"].append(np.zeros((max(X.shape[0] - 1, 0), 0)))
+            out["prior_c"].append(np.zeros(0))
+    return out
+
+
+def _combine(a: dict, b: dict, c: dict, f) -> dict:
+    out: dict = {k: [f(x, y, z) for x, y, z in zip(a[k], b[k], c[k])] for k in ("meas", "brown", "prior_c")}
+    out["prior_w"] = f(a["prior_w"], b["prior_w"], c["prior_w"])
+    return out
+
+
+#: Finite-difference step (in units of the Gauss-Newton step) of the geodesic acceleration.
+ACCEL_H = 0.1
+#: The acceleration is used only while ``2‖a‖ ≤ ACCEL_ALPHA ‖δ‖`` (Transtrum & Sethna 2012).
+ACCEL_ALPHA = 0.75
+
+
+def geodesic_acceleration(problem: GraphProblem, Xp, w, dX, dw):
+    """The second-order correction of a Gauss-Newton step δ (Transtrum & Sethna 2012,
+    "Improvements to the Levenberg-Marquardt algorithm for nonlinear least-squares").
+
+    Along the path ``x(t) = x ⊕ (t δ + ½ t² a)``, the residuals' second directional derivative
+    ``e'' = ∂²e/∂t²`` is ``(e(x ⊕ hδ) - 2 e(x) + e(x ⊕ -hδ)) / h²`` (central differences,
+    h = :data:`ACCEL_H`), and the acceleration solves the same linear least squares with ``e''``
+    as the right-hand side: ``a = -(JᵀJ)⁻¹ Jᵀ e''``. It follows the curvature of narrow curved
+    valleys — the prior-determined directions of unidentifiable constants, where a
+    marker turns about a hinge axis against that hinge's zero — which plain Gauss-Newton only
+    zigzags along. Returns ``(aX, aw)``, or None when a residual is not finite."""
+    h = ACCEL_H
+    Xa, wa = problem.retract(Xp, w, dX, dw, h)
+    Xb, wb = problem.retract(Xp, w, dX, dw, -h)
+    with np.errstate(all="ignore"):
+        e0 = whitened_residuals(problem, Xp, w)
+        ea = whitened_residuals(problem, Xa, wa)
+        eb = whitened_residuals(problem, Xb, wb)
+        e2 = _combine(ea, e0, eb, lambda x, y, z: (x - 2.0 * y + z) / h**2)
+    flat = np.concatenate([np.ravel(v) for k in ("meas", "brown", "prior_c") for v in e2[k]] + [e2["prior_w"]])
+    if not np.all(np.isfinite(flat)):
+        return None
+    aX, aw, _, _ = solve_linear(problem, Xp, w, rhs=e2)
+    return aX, aw
+
+
+def solve_linear(problem: GraphProblem, Xp: list[np.ndarray], w: np.ndarray, chunk: int = CHUNK,
+                 rhs: dict | None = None):
     """One Gauss-Newton linear solve at (Xp, w), eliminating chunk by chunk.
 
     Per trial, frames are linearised ``chunk`` at a time and eliminated in time order with
@@ -763,7 +831,7 @@ def solve_linear(problem: GraphProblem, Xp: list[np.ndarray], w: np.ndarray, chu
     npa, nwa = problem.nPa, problem.nWa
     dims = {W_KEY: nwa}
     w_graph = gtsam.GaussianFactorGraph()
-    pw = problem.prior_factor_w(w)
+    pw = problem.prior_factor_w(w, None if rhs is None else rhs["prior_w"])
     if pw is not None:
         w_graph.add(pw)
     chains: list[ConditionalChain | None] = []
@@ -774,7 +842,7 @@ def solve_linear(problem: GraphProblem, Xp: list[np.ndarray], w: np.ndarray, chu
             for a in range(0, T, chunk):
                 g = gtsam.GaussianFactorGraph()
                 g.push_back(w_graph)
-                for f in problem.frame_factors(i, X, w, a, min(a + chunk, T)):
+                for f in problem.frame_factors(i, X, w, a, min(a + chunk, T), _trial_rhs(rhs, i)):
                     g.add(f)
                 w_graph = _summary_on_w(g)
             chains.append(None)
@@ -789,7 +857,7 @@ def solve_linear(problem: GraphProblem, Xp: list[np.ndarray], w: np.ndarray, chu
                 g.push_back(boundary)
             # frame a's factor was consumed with X_{a-1} in the previous chunk; frame b's factor
             # is needed here because it holds the Brownian link from X_{b-1}
-            for f in problem.frame_factors(i, X, w, 0 if a == 0 else a + 1, min(b + 1, T)):
+            for f in problem.frame_factors(i, X, w, 0 if a == 0 else a + 1, min(b + 1, T), _trial_rhs(rhs, i)):
                 g.add(f)
             o = gtsam.Ordering()
             for t in range(a, b):

@@ -1,0 +1,139 @@
+"""Results that say when they are unsure, and glitches that do not wreck them (the trust issue's
+basic cases; the 30-trial study is tests/test_trust.py)."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+import mocap_graph as mg
+from mocap_graph.errors import DataShapeError, OptionError
+from mocap_graph.graph import SmootherConfig
+
+
+def _rmse(est, sim, idx):
+    return float(np.sqrt(np.mean((est.X[:, idx] - sim.X_true[:, idx]) ** 2)))
+
+
+@pytest.fixture(scope="module")
+def arm():
+    arm, sim, pr = mg.simulate_three_link(300, seed=0)
+    return arm.model, sim, pr
+
+
+@pytest.fixture(scope="module")
+def clean(arm):
+    m, sim, pr = arm
+    return mg.smooth(m, sim.Y, pr), mg.gauss_newton_filter(m, sim.Y, pr)
+
+
+@pytest.mark.parametrize("size", [1e3, 1e6, 1e12])
+def test_single_glitch_changes_nothing(arm, clean, size):
+    """One marker sample moved by 1e3, 1e6 or 1e12 units: the default smoother's and filter's
+    RMSE change by less than 10%, nothing raises, the sample is reported as an outlier; the
+    plain Gaussian filter is wrecked (the contrast)."""
+    m, sim, pr = arm
+    tv = m.time_varying_indices
+    Y = sim.Y.copy()
+    Y[150, 0:3] += size
+    with pytest.warns(mg.MocapGraphWarning, match="outliers"):
+        s = mg.smooth(m, Y, pr)
+    assert abs(_rmse(s.estimate, sim, tv) / _rmse(clean[0].estimate, sim, tv) - 1) < 0.1
+    assert s.outliers[0][150, 0] and s.outliers[0].sum() <= 2 and s.converged
+    with pytest.warns(mg.MocapGraphWarning, match="outliers"):
+        f = mg.gauss_newton_filter(m, Y, pr)
+    assert abs(_rmse(f, sim, tv) / _rmse(clean[1], sim, tv) - 1) < 0.1
+    assert f.info["outliers"][150, 0]
+    if size == 1e3:  # the original's filter follows the glitch
+        plain = mg.gauss_newton_filter(m, Y, pr, config=mg.FilterConfig(gate=None, warn=False))
+        assert _rmse(plain, sim, tv) > 5 * _rmse(clean[1], sim, tv)
+
+
+def test_clean_data_has_no_outliers_and_no_warnings(arm, clean):
+    s, f = clean
+    assert not s.warnings and s.info["n_outliers"] == 0 and s.converged
+    assert not f.info["warnings"] and not f.info["outliers"].any()
+    assert s.stop_reason and math.isfinite(s.gradient_norm) and 0 < s.measurement_chi2 < 4
+    assert s.start in ("filter", "two-pass", "reverse", "x0")
+
+
+def test_wrong_hinge_axis_warns(arm):
+    """Data from the arm, a model whose elbow hinge turns about the wrong axis: the fit is far
+    worse than the noise model, and both estimators say so."""
+    m, sim, pr = arm
+    seg = m.to_segment_matrix().copy()
+    elbow = [k for k in range(seg.shape[0]) if seg[k, 1] == 3 and seg[k, 3] == 2][0]
+    seg[elbow, 3] = 3
+    wrong = mg.KinematicModel.from_segment_matrix(seg, names=list(m.names))
+    with pytest.warns(mg.MocapGraphWarning, match="far worse than the noise model"):
+        s = mg.smooth(wrong, sim.Y, pr, config=SmootherConfig(outliers=None))
+    assert s.measurement_chi2 > 4
+    with pytest.warns(mg.MocapGraphWarning, match="far worse than the noise model"):
+        mg.gauss_newton_filter(wrong, sim.Y, pr)
+
+
+def test_not_converged_warns(arm):
+    m, sim, pr = arm
+    with pytest.warns(mg.MocapGraphWarning, match="did not converge"):
+        s = mg.smooth(m, sim.Y, pr, config=SmootherConfig(max_iter=1, init="x0"))
+    assert not s.converged and s.stop_reason == "iteration cap"
+
+
+def test_nan_in_X_init_is_an_error(arm):
+    m, sim, pr = arm
+    X = sim.X_true.copy()
+    X[17, 2] = np.nan
+    with pytest.raises(DataShapeError, match=r"frame 17"):
+        mg.smooth(m, sim.Y, pr, X_init=X)
+    with pytest.raises(DataShapeError, match="shape"):
+        mg.smooth(m, sim.Y, pr, X_init=X[:-1])
+
+
+@pytest.mark.parametrize("field,value", [("rel_tol", float("nan")), ("rel_tol", -1.0),
+                                         ("max_iter", -1), ("max_iter", 2.5),
+                                         ("divergence_chi2", 0.0), ("divergence_chi2", float("inf")),
+                                         ("max_halvings", -3), ("init", "bogus")])
+def test_config_rejects_bad_numbers(field, value):
+    with pytest.raises(OptionError, match=field if field != "init" else "init"):
+        SmootherConfig(**{field: value})
+
+
+@pytest.mark.parametrize("kw", [dict(tail=0.0), dict(tail=float("nan")), dict(huber_scale=-1.0),
+                                dict(max_rounds=0)])
+def test_outlier_rule_rejects_bad_numbers(kw):
+    with pytest.raises(OptionError):
+        mg.graph.smoother.OutlierRejection(**kw)
+
+
+def test_filter_gate_option_checked():
+    with pytest.raises(OptionError, match="gate"):
+        mg.FilterConfig(gate=2.0)
+
+
+def test_burst_of_gross_errors_is_set_aside(arm, clean):
+    """One marker replaced by a ghost 30 units away for 20 frames (a burst, not a single
+    glitch): the smoother flags those samples and its RMSE stays within 1.5x of the clean one;
+    the plain Gaussian smoother is pulled away (the contrast)."""
+    m, sim, pr = arm
+    tv = m.time_varying_indices
+    rows = m.sensor_y_rows(0)
+    Y = sim.Y.copy()
+    Y[100:120, rows] += np.array([30.0, -20.0, 10.0])
+    with pytest.warns(mg.MocapGraphWarning, match="outliers"):
+        s = mg.smooth(m, Y, pr)
+    plain = mg.smooth(m, Y, pr, config=SmootherConfig(outliers=None, warn=False))
+    r_clean = _rmse(clean[0].estimate, sim, tv)
+    assert _rmse(s.estimate, sim, tv) <= 1.5 * r_clean
+    assert _rmse(plain.estimate, sim, tv) > 2 * _rmse(s.estimate, sim, tv)
+    assert s.outliers[0][100:120, 0].all() and s.outliers[0].sum() <= 25
+
+
+def test_every_sample_kept_without_rejection(arm):
+    m, sim, pr = arm
+    Y = sim.Y.copy()
+    Y[150, 0:3] += 1e3
+    s = mg.smooth(m, Y, pr, config=dataclasses.replace(SmootherConfig(), outliers=None, warn=False))
+    assert s.info["n_outliers"] == 0 and not s.outliers[0].any()
