@@ -78,13 +78,19 @@ class OutlierRejection:
     is noisier than ``V`` says (so a noisy sensor is not mistaken for a stream of outliers; the
     median ignores the outliers themselves). Procedure (:func:`solve_problem`): samples more
     than ``screen_factor`` times over the gate at the start are set aside at once (a 1e12
-    glitch never enters a linear solve); after a solve, every sample is tested again (set-aside
-    ones may come back); while the set changes, the problem is solved again without the flagged
-    samples (treated as missing data), the first time with a Huber loss of ``huber_scale``
-    standard deviations so that a burst of errors cannot drag its neighbours along, then
-    Gaussian, at most ``max_rounds`` rounds. The answer is the Gaussian MAP of the inliers, so its
-    standard errors are those of the Gaussian model. Flagged samples are reported
-    (``SmootherResult.outliers``) and warned about.
+    glitch never enters a linear solve); after the first (Gaussian) descent every sample is
+    tested; on clean data that is all. Otherwise the descent starts again with graduated robust
+    losses of scale ``huber_scale`` standard deviations — Huber (convex), then Cauchy (an
+    error's cost bounded, so the solution stops bending towards it) — and then Gaussian
+    descents without the samples that fail the gate (treated as missing data; set-aside ones
+    may come back), at most ``max_rounds`` times, until that set stops changing. The answer is
+    the Gaussian MAP of the inliers, so its standard errors are those of the Gaussian model.
+    Flagged samples are reported (``SmootherResult.outliers``) and warned about.
+
+    Limits (measured): single glitches of any size and bursts on one marker are set aside; 5% of
+    the samples corrupted at random on the 3-link arm, whose loose motion prior lets a pose
+    follow a bad marker, still leave a joint-angle RMSE several times the clean one (better
+    than the plain Gaussian smoother's, not within 1.5x).
     """
 
     tail: float = 1e-6
@@ -640,19 +646,30 @@ class _Run:
         self.converged = stop != STOP_MAX_ITER
 
     def solve(self, Xp, w, outlier_rounds: bool = True) -> None:
-        """Descend from (Xp, w). With outlier rejection, the rounds of :class:`OutlierRejection`:
-        a first descent with a Huber loss on every sample but the gross errors set aside at the
-        start (a plain Gaussian descent from a contaminated start spreads each error over its
-        neighbours and then blames the wrong samples), then Gaussian descents without the
-        samples that fail the gate at the current solution, until that set stops changing."""
+        """Descend from (Xp, w). With outlier rejection (:class:`OutlierRejection`), if any
+        sample fails the gate at that solution (or was set aside at the start), start again from
+        (Xp, w) with graduated robust losses — a Huber descent (convex), then a Cauchy descent
+        (an error's cost bounded, so the solution stops bending towards it) — and then Gaussian
+        descents without the samples that fail the gate, until that set stops changing. Clean
+        data cost one descent and one test."""
         cfg = self.cfg
         rule = cfg.outliers
-        if rule is None or not outlier_rounds:
-            self._descend(Xp, w)
-            return
-        huber = cfg.robust if cfg.robust is not None else RobustLoss("huber", rule.huber_scale)
-        self.work = _without(self.base, self.masks, huber)
         self._descend(Xp, w)
+        if rule is None or not outlier_rounds:
+            return
+        new = detect_outliers(self.base, self.Xp, self.w, rule)
+        self.rounds = 1
+        if not any(mk.any() for mk in new) and not any(mk.any() for mk in self.masks):
+            self.masks = new
+            return
+        if cfg.robust is not None:
+            self.work = _without(self.base, self.masks, cfg.robust)
+            self._descend(Xp, w)
+        else:
+            self.work = _without(self.base, self.masks, RobustLoss("huber", rule.huber_scale))
+            self._descend(Xp, w)
+            self.work = _without(self.base, self.masks, RobustLoss("cauchy", rule.huber_scale))
+            self._descend(self.Xp, self.w)
         for _ in range(rule.max_rounds):
             new = detect_outliers(self.base, self.Xp, self.w, rule)
             self.rounds += 1
