@@ -46,7 +46,7 @@ class JointType(IntEnum):
     SLIDE = 1  #: 1 parameter: distance along the parent's axis
     TRANSLATION = 2  #: 3 parameters: vector in the parent frame
     HINGE = 3  #: 1 parameter: angle (rad) about the parent's axis
-    ROTATION = 4  #: 3 parameters: angle-axis vector (rad), updated additively
+    ROTATION = 4  #: 3 parameters: angle-axis (rad); updated on SO(3), additively in compat
 
 
 class SensorType(IntEnum):
