@@ -227,9 +227,9 @@ def _filter_kernel(Y, x0, S0, Rn, V, block, zero_cols, parent, joint, axis, x_st
                     H = Pinv + JtV @ Jo
                 else:
                     d = _nb_state_minus(x[block], xt_b, rot_b)
-                    DtP = np.ascontiguousarray(_nb_minus_jacobian(d, rot_b).T) @ Pinv
-                    g = DtP @ d + JtV @ ro
-                    H = DtP @ _nb_minus_jacobian(d, rot_b) + JtV @ Jo
+                    Hp, gp = _prior_on_manifold(Pinv, d, rot_b)
+                    g = gp + JtV @ ro
+                    H = Hp + JtV @ Jo
                 dx = -np.linalg.solve(H, g)
                 s = 1.0
                 accepted = False
@@ -277,9 +277,8 @@ def _filter_kernel(Y, x0, S0, Rn, V, block, zero_cols, parent, joint, axis, x_st
             if nrot == 0:
                 H = Pinv + np.ascontiguousarray(Jo.T) @ Vinv @ Jo
             else:  # the tangent-space covariance at the final x
-                D = _nb_minus_jacobian(_nb_state_minus(x[block], xt_b, rot_b), rot_b)
-                H = (np.ascontiguousarray(D.T) @ Pinv @ D
-                     + np.ascontiguousarray(Jo.T) @ Vinv @ Jo)
+                Hp, _ = _prior_on_manifold(Pinv, _nb_state_minus(x[block], xt_b, rot_b), rot_b)
+                H = Hp + np.ascontiguousarray(Jo.T) @ Vinv @ Jo
             S = np.linalg.inv(H)
         S = 0.5 * (S + S.T)
         X[t] = x
@@ -356,6 +355,45 @@ def _gate_sensors(r, J, P, V, obs, r_start, zero_cols, gate, gate_median, max_ga
                 gated_run[si] = 0
         else:
             gated_run[si] = 0
+
+
+@njit(cache=True)
+def _prior_on_manifold(Pinv, d, rot):
+    """``(Dᵀ P⁻¹ D, Dᵀ P⁻¹ d)`` with ``D = ∂(x ⊖ x̃)/∂δ``: the identity but for the 3 x 3 blocks
+    ``J_r⁻¹(d_v)`` of the rotation triplets at ``rot``. Only those rows and columns change, so
+    this costs O(n · n_rot) instead of the O(n³) of dense products (the five-finger hand's
+    filter: 116 entries, 10 Gauss-Newton steps a frame)."""
+    n = d.size
+    M = Pinv.copy()  # becomes P⁻¹ D: columns of the blocks times J
+    Jb = np.zeros((3, 3))
+    blocks = np.empty((rot.size, 3, 3))
+    for k in range(rot.size):
+        Jb[:, :] = 0.0
+        _nb_minus_jacobian_block(d, rot[k], Jb)
+        blocks[k] = Jb
+        i = rot[k]
+        M[:, i:i + 3] = np.ascontiguousarray(Pinv[:, i:i + 3]) @ Jb
+    H = M.copy()  # becomes Dᵀ P⁻¹ D: rows of the blocks times Jᵀ
+    v = Pinv @ d
+    g = v.copy()
+    for k in range(rot.size):
+        i = rot[k]
+        JbT = np.ascontiguousarray(blocks[k].T)
+        H[i:i + 3, :] = JbT @ np.ascontiguousarray(M[i:i + 3, :])
+        g[i:i + 3] = JbT @ v[i:i + 3]
+    for a in range(n):  # symmetric up to rounding
+        for b in range(a + 1, n):
+            h = 0.5 * (H[a, b] + H[b, a])
+            H[a, b] = h
+            H[b, a] = h
+    return H, g
+
+
+@njit(cache=True)
+def _nb_minus_jacobian_block(d, i, out):
+    """The 3 x 3 block J_r⁻¹(d[i:i+3]) of :func:`.manifold._nb_minus_jacobian`."""
+    tmp = _nb_minus_jacobian(d[i:i + 3].copy(), np.zeros(1, np.int64))
+    out[:, :] = tmp
 
 
 @njit(cache=True)
