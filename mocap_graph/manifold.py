@@ -33,6 +33,10 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+# quat(Exp(v)) and the Hamilton product: the kinematics' own kernels (one implementation)
+from .kinematics import _qmul as _nb_qmul
+from .kinematics import _rotvec_quat as _nb_exp_quat
+
 __all__ = [
     "exp_quat",
     "left_jacobian_inverse",
@@ -191,24 +195,6 @@ def state_minus_jacobians(d, rot) -> tuple[np.ndarray, np.ndarray]:
 
 # --------------------------------------------------------------------------- numba versions
 @njit(cache=True, inline="always")
-def _nb_exp_quat(v0, v1, v2):
-    """quat(Exp(v)) as a (4,) array."""
-    th2 = v0 * v0 + v1 * v1 + v2 * v2
-    th = np.sqrt(th2)
-    out = np.empty(4)
-    if th < 1e-4:
-        s = 0.5 - th2 / 48.0
-        out[0] = 1.0 - th2 / 8.0
-    else:
-        s = np.sin(0.5 * th) / th
-        out[0] = np.cos(0.5 * th)
-    out[1] = s * v0
-    out[2] = s * v1
-    out[3] = s * v2
-    return out
-
-
-@njit(cache=True, inline="always")
 def _nb_log_quat_into(q, out, o):
     """Log of unit quaternion q written into out[o:o+3] (angle in [0, π])."""
     w, x, y, z = q[0], q[1], q[2], q[3]
@@ -222,16 +208,6 @@ def _nb_log_quat_into(q, out, o):
     out[o] = fac * x
     out[o + 1] = fac * y
     out[o + 2] = fac * z
-
-
-@njit(cache=True, inline="always")
-def _nb_qmul(a, b):
-    out = np.empty(4)
-    out[0] = a[0] * b[0] - a[1] * b[1] - a[2] * b[2] - a[3] * b[3]
-    out[1] = a[0] * b[1] + a[1] * b[0] + a[2] * b[3] - a[3] * b[2]
-    out[2] = a[0] * b[2] - a[1] * b[3] + a[2] * b[0] + a[3] * b[1]
-    out[3] = a[0] * b[3] + a[1] * b[2] - a[2] * b[1] + a[3] * b[0]
-    return out
 
 
 @njit(cache=True)
