@@ -297,7 +297,12 @@ def _read_segment_file(path: str) -> np.ndarray:
     if not p.is_file():
         raise DataNotFoundError(f"segment file {path!r} does not exist")
     rows: list[list[float]] = []
-    for lineno, line in enumerate(p.read_text().splitlines(), start=1):
+    try:
+        content = p.read_bytes().decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ModelError(f"{path}: not a text file (byte {exc.start + 1} is not UTF-8); a segment "
+                         "file holds N rows of 5 integers") from None
+    for lineno, line in enumerate(content.splitlines(), start=1):
         text = line.split("#")[0].split("%")[0].replace(",", " ").strip()
         if not text:
             continue

@@ -56,3 +56,16 @@ def pytest_runtest_makereport(item, call):
         rep.outcome = "failed"
         reason = rep.longrepr[2] if isinstance(rep.longrepr, tuple) else str(rep.longrepr)
         rep.longrepr = f"skipped under MOCAP_GRAPH_REQUIRE_DATA=1: {reason}"
+
+
+@pytest.fixture(autouse=True)
+def _restore_locale():
+    """biorbd sets the C locale when it loads a model (for its number parsing), which turns
+    Python's default text encoding into ASCII for the rest of the process: isolate every test
+    from that side effect (the package itself always names its encodings)."""
+    import locale
+
+    saved = locale.setlocale(locale.LC_ALL)
+    yield
+    if locale.setlocale(locale.LC_ALL) != saved:
+        locale.setlocale(locale.LC_ALL, saved)

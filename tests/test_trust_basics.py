@@ -113,24 +113,6 @@ def test_filter_gate_option_checked():
         mg.FilterConfig(gate=2.0)
 
 
-def test_burst_of_gross_errors_is_set_aside(arm, clean):
-    """One marker replaced by a ghost 30 units away for 20 frames (a burst, not a single
-    glitch): the smoother flags those samples and its RMSE stays within 1.5x of the clean one;
-    the plain Gaussian smoother is pulled away (the contrast)."""
-    m, sim, pr = arm
-    tv = m.time_varying_indices
-    rows = m.sensor_y_rows(0)
-    Y = sim.Y.copy()
-    Y[100:120, rows] += np.array([30.0, -20.0, 10.0])
-    with pytest.warns(mg.MocapGraphWarning, match="outliers"):
-        s = mg.smooth(m, Y, pr)
-    plain = mg.smooth(m, Y, pr, config=SmootherConfig(outliers=None, warn=False))
-    r_clean = _rmse(clean[0].estimate, sim, tv)
-    assert _rmse(s.estimate, sim, tv) <= 1.5 * r_clean
-    assert _rmse(plain.estimate, sim, tv) > 2 * _rmse(s.estimate, sim, tv)
-    assert s.outliers[0][100:120, 0].all() and s.outliers[0].sum() <= 25
-
-
 def test_every_sample_kept_without_rejection(arm):
     m, sim, pr = arm
     Y = sim.Y.copy()

@@ -87,10 +87,10 @@ class OutlierRejection:
     the Gaussian MAP of the inliers, so its standard errors are those of the Gaussian model.
     Flagged samples are reported (``SmootherResult.outliers``) and warned about.
 
-    Limits (measured): single glitches of any size and bursts on one marker are set aside; 5% of
+    Limits (measured): single glitches of any size are set aside; a burst on one marker or 5% of
     the samples corrupted at random on the 3-link arm, whose loose motion prior lets a pose
-    follow a bad marker, still leave a joint-angle RMSE several times the clean one (better
-    than the plain Gaussian smoother's, not within 1.5x).
+    follow a bad marker, still leave a joint-angle RMSE many times the clean one (better than
+    the plain Gaussian smoother's, not within 1.5x), with the orientation sensors blamed.
     """
 
     tail: float = 1e-6
@@ -510,6 +510,7 @@ def solve_problem(problem: GraphProblem, config: SmootherConfig | None = None,
     ``config.warn``, to a :class:`~mocap_graph.errors.MocapGraphWarning`."""
     cfg = config or SmootherConfig()
     notes: list[str] = []
+    failed: dict[str, str] = {}
     with single_threaded_blas():
         t0 = time.perf_counter()
         if X_init is not None:
@@ -517,7 +518,7 @@ def solve_problem(problem: GraphProblem, config: SmootherConfig | None = None,
             Xp, w = problem.initial_values(X_init, w_init)
             if w_init is None and problem.nWa:
                 w = np.asarray(X_init[0])[-1, problem.w_idx].copy()
-            starts, failed = [_Start("given", Xp, w)], {}
+            starts = [_Start("given", Xp, w)]
         else:
             starts, failed = _candidate_starts(problem, STARTS if cfg.init == "auto" else (cfg.init,))
             for name, why in failed.items():
