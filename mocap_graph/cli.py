@@ -120,12 +120,16 @@ def _warm_up(model, Y, priors) -> None:
     (the compiled code is cached on disk: only the first run after installing pays)."""
     import mocap_graph as mg
 
+    import warnings
+
     _progress("compiling kernels (cached after the first run) ...")
     Yw = Y[:3]
-    mg.extended_kalman_filter(model, Yw, priors)
-    mg.gauss_newton_filter(model, Yw, priors)
-    mg.smooth(model, Yw, priors)
-    mg.estimate_incremental(model, Yw, priors)
+    with warnings.catch_warnings():  # three frames fit nothing well: the real runs warn
+        warnings.simplefilter("ignore", mg.MocapGraphWarning)
+        mg.extended_kalman_filter(model, Yw, priors)
+        mg.gauss_newton_filter(model, Yw, priors)
+        mg.smooth(model, Yw, priors)
+        mg.estimate_incremental(model, Yw, priors)
 
 
 def _run_all(model, Y, priors) -> tuple[list[EstimatorRun], Any]:
@@ -385,7 +389,22 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.command is None:
         parser.print_help()
         return EXIT_INPUT
-    return int(args.func(args))
+    import warnings
+
+    from .errors import MocapGraphWarning
+
+    def one_line(message, category, filename, lineno, file=None, line=None) -> None:
+        if issubclass(category, MocapGraphWarning):
+            print(f"warning: {message}", file=sys.stderr)
+        else:
+            previous(message, category, filename, lineno, file, line)
+
+    previous = warnings.showwarning
+    warnings.showwarning = one_line  # a doubt is one readable line on stderr, not a source line
+    try:
+        return int(args.func(args))
+    finally:
+        warnings.showwarning = previous
 
 
 if __name__ == "__main__":  # pragma: no cover
