@@ -162,14 +162,16 @@ def test_hand_null_space_is_the_gauges_only():
     """Full system identification leaves exactly the documented freedoms: 5 tip offsets against
     their last hinge's zero, 3 for the hand frame's origin, 1 for its turn about z."""
     m = five_finger_hand().model
-    full = mg.observability(m).full
+    full = mg.observability(m, seed=0).full
     assert not full.passed and full.null_space.shape[1] == 9
     names = full.parameter_names
     N = full.null_space
-    for f in HAND_FINGERS:  # each tip offset's x/z lies in the null space
-        for c in ("x", "z"):
-            i = names.index(f"{f}_tip.offset.{c}")
-            assert np.linalg.norm(N[i]) > 0.1
+    for f in HAND_FINGERS:
+        # each tip offset turned about the DIP (y) axis is in the null space: a unit direction in
+        # its (x, z) plane, so the null space's projection onto that plane is at least 1. (Each
+        # component alone depends on the offset drawn by the test's random constants.)
+        ix, iz = names.index(f"{f}_tip.offset.x"), names.index(f"{f}_tip.offset.z")
+        assert np.linalg.norm(N[[ix, iz]], 2) > 0.99
         # bone lengths are determined: (almost) orthogonal to the null space
         b = "metacarpal" if f == "thumb" else "proximal"
         assert np.linalg.norm(N[names.index(f"{f}_{b}.length.x")]) < 1e-6
