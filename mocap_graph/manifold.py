@@ -36,6 +36,7 @@ from numba import njit
 # quat(Exp(v)) and the Hamilton product: the kinematics' own kernels (one implementation)
 from .kinematics import _qmul as _nb_qmul
 from .kinematics import _rotvec_quat as _nb_exp_quat
+from .kinematics import quat_multiply as _qmul
 
 __all__ = [
     "exp_quat",
@@ -87,15 +88,6 @@ def log_quat(q) -> np.ndarray:
     fac = np.where(small, 2.0 / ws * (1.0 - n**2 / (3.0 * ws**2)),
                    2.0 * np.arctan2(n, w) / np.where(small, 1.0, n))
     return fac * qv
-
-
-def _qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    w1, x1, y1, z1 = np.moveaxis(a, -1, 0)
-    w2, x2, y2, z2 = np.moveaxis(b, -1, 0)
-    return np.stack([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
-                     w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-                     w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
-                     w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2], axis=-1)
 
 
 def wrap(v) -> np.ndarray:
