@@ -7,13 +7,13 @@ the true objective ``F`` (halving until ``F`` decreases). Stops when the relativ
 ``F`` is below ``rel_tol`` or after ``max_iter`` iterations. GTSAM's own nonlinear optimizers
 would copy all values on every Python callback (about 30x slower here; docs/method.md, 'Factor graph').
 
-Initialisation (``init``):
-
-- ``"filter"`` (default): the Gauss-Newton filter on the first trial gives the constants (its
-  last frame, where they have converged); then the EKF with those constants fixed gives every
-  trial's motion. This is the paper's two-pass procedure, used only as a starting point.
-- ``"x0"``: every frame at the prior mean (needs more iterations; fine for mild problems).
-- or an explicit list of (T_i, nX) state trajectories via ``smooth(..., X_init=...)``.
+Initialisation (``init``, :class:`SmootherConfig`): ``"auto"`` (default) evaluates the true
+objective at every start of :data:`STARTS` — the Gauss-Newton filter's trajectory, the paper's
+two passes (constants from the filter's last frame, then the EKF with them fixed), the same with
+the first pass backwards in time, every frame at the prior mean — and descends from the lowest;
+a single name restricts it to that start; ``smooth(..., X_init=...)`` gives an explicit one.
+Outliers: :class:`OutlierRejection` (default). Every doubt is recorded in
+``SmootherResult.warnings`` and issued as a :class:`~mocap_graph.errors.MocapGraphWarning`.
 
 Linear solves eliminate each trial :data:`CHUNK` frames at a time (:func:`solve_linear`);
 marginals come from the kept conditionals (:func:`.marginals.chain_covariances`).
@@ -371,14 +371,6 @@ def _candidate_starts(problem: GraphProblem, names) -> tuple[list[_Start], dict[
         except (MocapGraphError, np.linalg.LinAlgError, FloatingPointError, ValueError) as exc:
             failed[name] = f"{type(exc).__name__}: {exc}"
     return starts, failed
-
-
-def _filter_init(problem: GraphProblem, reverse: bool = False) -> tuple[list[np.ndarray], np.ndarray]:
-    """The paper's two passes as a starting point (``"two-pass"``, or ``"reverse"``)."""
-    starts, failed = _candidate_starts(problem, ("reverse" if reverse else "two-pass",))
-    if failed:
-        raise OptionError(next(iter(failed.values())))
-    return starts[0].Xp, starts[0].w
 
 
 def _unmasked(problem: GraphProblem, i: int, Xp: np.ndarray, w: np.ndarray):
