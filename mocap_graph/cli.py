@@ -170,9 +170,21 @@ def _plot(out: str, make: Callable[[], Any]) -> bool:
 
 
 # ----------------------------------------------------------------------------- commands
+def _check_out(out: str) -> None:
+    """Before any long work: the plot's folder must exist (OptionError naming it)."""
+    from pathlib import Path
+
+    from .errors import OptionError
+
+    folder = Path(out).expanduser().resolve().parent
+    if not folder.is_dir():
+        raise OptionError(f"--out {out}: the folder {folder} does not exist")
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     import mocap_graph as mg
 
+    _check_out(args.out)
     if args.frames < 10:
         _progress(f"error: --frames must be at least 10, got {args.frames}")
         return EXIT_INPUT
@@ -236,6 +248,8 @@ def cmd_hand(args: argparse.Namespace) -> int:
     import mocap_graph as mg
 
     from .errors import DataNotFoundError
+
+    _check_out(args.out)
 
     try:
         model, Y = _load_hand(args.file)
@@ -399,10 +413,19 @@ def main(argv: Sequence[str] | None = None) -> int:
         else:
             previous(message, category, filename, lineno, file, line)
 
+    from .errors import MocapGraphError
+
     previous = warnings.showwarning
     warnings.showwarning = one_line  # a doubt is one readable line on stderr, not a source line
     try:
         return int(args.func(args))
+    except MocapGraphError as exc:  # bad input: one line naming the file / option, exit 2
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_INPUT
+    except OSError as exc:  # unreadable, a directory, a missing folder to write into
+        where = f"{exc.filename}: " if getattr(exc, "filename", None) else ""
+        print(f"error: {where}{exc.strerror or exc}", file=sys.stderr)
+        return EXIT_INPUT
     finally:
         warnings.showwarning = previous
 

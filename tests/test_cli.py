@@ -165,3 +165,26 @@ def test_check_hand_names_the_null_space(data_dir, tmp_path, capsys):
     assert "1-sample SysID FAILED (null space dim 5)" in out
     assert "Full SysID FAILED (null space dim 2)" in out   # the original wrongly says OK here
     assert "seg9.angle" in out and "seg16.angle" in out     # the distal hinges that absorb it
+
+
+def test_unreadable_inputs_are_one_line_and_exit_2(tmp_path, capsys):
+    """A directory, a binary file and a missing output folder: one 'error:' line naming the
+    path, exit code 2, no traceback."""
+    from mocap_graph.cli import main
+
+    binary = tmp_path / "model.bin"
+    binary.write_bytes(bytes(range(256)))
+    for argv, name in ((["check", str(tmp_path)], str(tmp_path)), (["check", str(binary)], str(binary))):
+        assert main(argv) == 2
+        err = capsys.readouterr().err
+        assert err.startswith("error: ") and name in err and "Traceback" not in err
+        assert len(err.strip().splitlines()) == 1
+
+
+def test_demo_out_into_missing_folder_fails_before_work(tmp_path, capsys):
+    from mocap_graph.cli import main
+
+    out = tmp_path / "nope" / "demo.png"
+    assert main(["demo", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: --out") and "does not exist" in err and "simulating" not in err
