@@ -25,7 +25,6 @@ Prints a table and writes JSON (``machine`` as in ``bench/run.py``).
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import signal
 import subprocess
@@ -161,15 +160,11 @@ def main(argv=None) -> dict:
                    measured=f"{sv['smoother_iterations']} iterations, {sv['stop_reason']}"),
               dict(check="smoother time <= 8x the Gauss-Newton filter's", holds=sv["time_ratio"] <= 8.0,
                    measured=f"{sv['time_ratio']:.2f}x")]
-    for c in checks:
-        print(f"  {'HOLDS' if c['holds'] else 'FAILS'}  {c['check']}: {c['measured']}")
+    from trust_study import finish_report
+
     report = dict(settings=vars(args), machine=machine(), smoother_vs_filter=sv, filters_under_load=ld,
                   acceptance=checks, total_seconds=time.perf_counter() - t_all)
-    path = Path(args.out)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(report, indent=2, default=float))
-    print(f"\nwrote {path} ({report['total_seconds']:.0f} s)")
-    return report
+    return finish_report(report, checks, args.out)
 
 
 if __name__ == "__main__":

@@ -348,11 +348,16 @@ def main(argv=None) -> dict:
     report["acceptance"] = checks
     report["total_seconds"] = time.perf_counter() - t_all
     print()
+    return finish_report(report, checks, args.out)
+
+
+def finish_report(report: dict, checks: list[dict], out: str) -> dict:
+    """Print the acceptance lines, write the report as JSON to ``out`` and return it."""
     for c in checks:
         print(f"  {'HOLDS' if c['holds'] else 'FAILS'}  {c['check']}: {c['measured']}")
-    path = Path(args.out)
+    path = Path(out)
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(report, indent=2, default=float))
+    path.write_text(json.dumps(report, indent=2, default=float), encoding="utf-8")
     print(f"\nwrote {path} ({report['total_seconds']:.0f} s)")
     return report
 
