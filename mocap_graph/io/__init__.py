@@ -5,6 +5,9 @@
 - :func:`read_mot` reads OpenSim ``.mot``/``.sto`` coordinates (:class:`Coordinates`);
 - :func:`import_osim` turns an ``.osim`` model into our :class:`~mocap_graph.model.KinematicModel`
   with the coordinate mapping and marker order (:class:`OsimImport`);
+- :func:`read_markers` picks the marker reader by extension (``.trc``, ``.c3d``, ``.tsv``, ``.csv``);
+- :func:`write_mot`, :func:`write_sto`, :func:`write_trc`, :func:`write_csv`, :func:`write_json`,
+  :func:`write_npz` write results (:mod:`mocap_graph.io.writers`);
 - :func:`write_biomod` writes a KinematicModel as a biorbd ``.bioMod`` text model (atomically,
   through :func:`mocap_graph.io._atomic.atomic_write`, as every writer should).
 
@@ -21,6 +24,8 @@ are aliases kept for old imports.
 from .biomod import BiomodExport as BiomodExport
 from .biomod import write_biomod as write_biomod
 from .c3d import read_c3d as read_c3d
+from .csv_markers import read_csv_markers as read_csv_markers
+from .markers import read_markers as read_markers
 from .mot import Coordinates as Coordinates
 from .mot import read_mot as read_mot
 from .opensim import CoordinateMapping as CoordinateMapping
@@ -30,6 +35,12 @@ from .opensim import import_osim as import_osim
 from .trc import FileFormatError as FileFormatError
 from .trc import MarkerData as MarkerData
 from .trc import read_trc as read_trc
+from .writers import write_csv as write_csv
+from .writers import write_json as write_json
+from .writers import write_mot as write_mot
+from .writers import write_npz as write_npz
+from .writers import write_sto as write_sto
+from .writers import write_trc as write_trc
 
 __all__ = [
            "BiomodExport",
@@ -41,7 +52,15 @@ __all__ = [
            "OsimImport",
            "import_osim",
            "read_c3d",
+           "read_csv_markers",
+           "read_markers",
            "read_mot",
            "read_trc",
            "write_biomod",
+           "write_csv",
+           "write_json",
+           "write_mot",
+           "write_npz",
+           "write_sto",
+           "write_trc",
 ]
