@@ -33,6 +33,7 @@ __all__ = [
     "back_substitute",
     "chain_covariances",
     "chain_from_blocks",
+    "chain_lag_covariances",
 ]
 
 
@@ -171,6 +172,44 @@ def chain_covariances(chain: ConditionalChain, Sigma_W: np.ndarray) -> tuple[np.
     """Marginal covariances (T, n, n) of every frame and cross-covariances (T, n, nW) with the
     constants, given the constants' marginal covariance ``Sigma_W`` (nW, nW)."""
     return _chain_covariances(chain.R, chain.S, chain.U, np.ascontiguousarray(Sigma_W, dtype=float))
+
+
+@njit(cache=True)
+def _chain_lag_covariances(R, S, U, Sigma_W):
+    # the recursion of _chain_covariances, keeping Cov(X_t, X_{t+1}) = G_t Σ_{t+1,W}[:, :n]
+    T, n, _ = R.shape
+    nW = U.shape[2]
+    cov = np.empty((T, n, n))
+    cw = np.empty((T, n, nW))
+    lag = np.zeros((max(T - 1, 0), n, n))
+    for t in range(T - 1, -1, -1):
+        Ri = _upper_inverse(R[t])
+        own = Ri @ Ri.T
+        Gw = -Ri @ U[t]
+        if t < T - 1:
+            Gs = -Ri @ S[t]
+            A = Gs @ cov[t + 1] + Gw @ cw[t + 1].T
+            B = Gs @ cw[t + 1] + Gw @ Sigma_W
+            cov[t] = own + A @ Gs.T + B @ Gw.T
+            cw[t] = B
+            lag[t] = A
+        else:
+            B = Gw @ Sigma_W
+            cov[t] = own + B @ Gw.T
+            cw[t] = B
+        cov[t] = 0.5 * (cov[t] + cov[t].T)
+    return cov, cw, lag
+
+
+def chain_lag_covariances(chain: ConditionalChain, Sigma_W: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`chain_covariances` and the lag-one cross covariances of consecutive frames, from
+    the same backward recursion: ``(cov (T, n, n), cw (T, n, nW), lag (T-1, n, n))`` with
+
+        lag_k = Cov(X_k, X_{k+1}) = G_k Σ_{k+1,W} [I; 0] = -R_k⁻¹ (S_k Σ_{k+1} + U_k C_{k+1}ᵀ)
+
+    (``X_k = G_k [X_{k+1}; W] + ε_k`` with ``ε_k`` independent of ``(X_{k+1}, W)``). The E-step of
+    :func:`mocap_graph.noise.estimate_noise` needs them for ``E[(X_{k+1} - X_k)²]``."""
+    return _chain_lag_covariances(chain.R, chain.S, chain.U, np.ascontiguousarray(Sigma_W, dtype=float))
 
 
 def upper_covariance(R: np.ndarray) -> np.ndarray:

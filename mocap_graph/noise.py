@@ -1,0 +1,518 @@
+"""Noise levels from the data: expectation-maximisation of the measurement noise ``V`` and the
+Brownian drift ``R`` on the batch smoother (docs/noise.md).
+
+Model (docs/priors.md): ``X_{k+1} = X_k ⊕ w_k``, ``w_k ~ N(0, R)`` on the estimated
+time-varying entries; ``y_k = h(X_k, W) + v_k``, ``v_k ~ N(0, V)`` on the observed rows; the
+first frame ``N(x0, S0 + R)``; the constants ``W`` keep the user's prior (it encodes anatomy,
+not noise). The parameters ``θ`` are diagonal: one variance per *group* of residual rows (a
+sensor, or with ``per="axis"`` a row) and per group of time-varying entries (an entry, or with
+``drift="joint"`` a joint's translational or rotational entries).
+
+**E-step** at ``θ_n``: the smoother's MAP ``(X̂, Ŵ)`` and, from the conditionals of the same
+elimination (:mod:`.graph.marginals`), the marginal covariance ``Σ_k`` of each frame, ``C_k =
+Cov(X_k, W)``, ``Σ_W`` and the lag-one cross covariance ``L_k = Cov(X_k, X_{k+1})``. With the
+model linearised at the MAP — residual ``r̂_k`` (nR,), Jacobian ``J_k = [J_X  J_W]`` (nR, nPa+nWa),
+Brownian increment ``d̂_k = X̂_{k+1} ⊖ X̂_k`` with Jacobians ``D⁺_k, D⁻_k`` (identity and minus
+identity without manifold rotations):
+
+    E[r_k,ρ²] = r̂_k,ρ² + (J_k Σ_{k,W} J_kᵀ)_ρρ,        Σ_{k,W} = [[Σ_k, C_k], [C_kᵀ, Σ_W]]
+    E[d_k,i²] = d̂_k,i² + (D⁺ Σ_{k+1} D⁺ᵀ + D⁻ Σ_k D⁻ᵀ + D⁻ L_k D⁺ᵀ + D⁺ L_kᵀ D⁻ᵀ)_ii
+
+**M-step** (closed form; ``O_g`` the observed, non-outlier (frame, row) pairs of group g, ``B_g``
+the (frame link, entry) pairs of a drift group over every trial):
+
+    V_g = (1 / |O_g|) Σ_{(k,ρ)∈O_g} E[r_k,ρ²]          R_g = (1 / |B_g|) Σ_{(k,i)∈B_g} E[d_k,i²]
+
+and with ``estimate_x0`` on the estimated time-varying entries (``μ_1``, ``Σ_1`` the first
+frame's mean and covariance in each of the ``n`` trials):
+``x0 = mean μ_1``, ``S0_ii = max(mean (Σ_1,ii + (μ_1,i - x0_i)²) - R_ii, floor)``.
+
+**Marginal likelihood** (Laplace approximation at the MAP; exact in the linear-Gaussian case):
+
+    log p(Y | θ) ≈ -F(X̂, Ŵ) - ½ Σ_{observed rows} log(2π V_ρρ) - ½ (T - n) log det R_p
+                   - ½ n log det C_{p|w} - ½ log det C_w - ½ log det H
+
+with ``F`` the smoother's objective, ``R_p`` the drift on the estimated entries, ``C_{p|w}``
+and ``C_w`` the first frame's and the constants' prior covariances, and ``H`` the Gauss-Newton
+Hessian (``log det H = 2 Σ log |diag R|`` over every conditional of the elimination); the
+``2π`` terms of the states cancel. It is reported after every iteration. In the
+linear-Gaussian case EM cannot decrease it; with the model linearised at a moving MAP it might,
+so an M-step that would lower it is halved in log-variance (``θ ← θ^{1-α} θ_EM^α``, α = 1, ½,
+…) until it does not, and EM stops when no halving helps. The history therefore never
+decreases; ``NoiseEstimate.info["halvings"]`` says how often the safeguard acted.
+
+**Outliers.** With the smoother's :class:`~mocap_graph.graph.smoother.OutlierRejection`
+(default), the samples it flags at the starting noise are treated as missing data during EM (so
+they never inflate ``V``); after EM converges the gate is tested again at the new noise, and if
+the set changed EM runs again on the new set (at most ``outlier_rounds`` times; the likelihood
+of a new data set is a new series, recorded in ``info["round"]``).
+
+**Uncertainty** of the estimated standard deviations (``uncertainty="curvature"``): the
+observed information in ``u = log σ`` is the negative Hessian of ``log p(Y | θ)``; its gradient
+is exact by Fisher's identity (``∂/∂u_g log p(Y|θ) = E[∂/∂u_g log p(Y, X|θ)] = -|O_g| + Σ E[r²]
+/ V_g``, likewise for drift groups), and its Hessian is the finite difference of that gradient
+(one extra E-step per parameter, step 0.05 in ``u``). ``se(σ) = σ · sqrt([I⁻¹]_gg)``. It is the
+curvature at the optimum, not a bootstrap: it assumes the model (Brownian motion, Gaussian
+noise) is right.
+
+Several trials (``Ys`` a list) share ``θ`` and the constants (:func:`~.graph.smoother.smooth_trials`).
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from ._threads import single_threaded_blas
+from .errors import MocapGraphWarning, OptionError
+from .graph.factors import GraphProblem
+from .graph.marginals import chain_lag_covariances, upper_covariance
+from .graph.smoother import CHUNK, SmootherConfig, SmootherResult, detect_outliers, solve_linear, solve_problem
+from .model import KinematicModel, SensorType
+from .priors import Priors, check_priors
+
+__all__ = ["NoiseEstimate", "estimate_noise"]
+
+#: Smallest variance the M-step returns, relative to the starting one (a sensor that fits
+#: perfectly would otherwise drive its variance, and the likelihood, to infinity).
+VARIANCE_FLOOR = 1e-8
+#: Step in log-std of the finite-difference curvature.
+CURVATURE_STEP = 0.05
+#: A sensor is flagged when its estimated std exceeds this multiple of the median of its kind.
+LOOSE_SENSOR_FACTOR = 5.0
+
+
+@dataclass(frozen=True, eq=False)
+class NoiseEstimate:
+    """What :func:`estimate_noise` found.
+
+    ``sensor_std``: ``{sensor (or residual row with per="axis"): std}`` in the residual's units
+    (length unit for markers; quaternion-vector and goniometer units, about rad/2 and rad);
+    ``drift_std``: ``{entry (or "segment.translation" / "segment.rotation" with drift="joint"):
+    std per frame}`` (entry units; per √s divide by √dt); ``sensor_std_se``, ``drift_std_se``:
+    their standard errors (``uncertainty``: ``"curvature"`` of the marginal likelihood in
+    log-std, module docstring; NaN with ``"none"``); ``priors``: the priors with the estimated
+    ``V``, ``R`` (and with ``estimate_x0`` the first frame's ``x0``, ``S0``) to reuse;
+    ``log_likelihood``: one value per E-step (first: at the starting noise), never decreasing
+    within an outlier round; ``result``: the smoother at the estimated noise (with the user's
+    outlier rejection on all the data); ``standardized``: ``{sensor: (mean, std)}`` of its
+    standardised residuals ``r̂ / sqrt(V - J Σ Jᵀ)`` (about (0, 1) when the noise model fits);
+    ``warnings``: every doubt, also issued as :class:`~mocap_graph.errors.MocapGraphWarning`.
+    """
+
+    sensor_std: dict[str, float]
+    drift_std: dict[str, float]
+    sensor_std_se: dict[str, float]
+    drift_std_se: dict[str, float]
+    uncertainty: str
+    priors: Priors
+    log_likelihood: list[float]
+    result: SmootherResult
+    standardized: dict[str, tuple[float, float]]
+    converged: bool
+    warnings: list[str] = field(default_factory=list)
+    info: dict = field(default_factory=dict)
+
+    @property
+    def iterations(self) -> int:
+        """M-steps accepted."""
+        return max(len(self.log_likelihood) - 1, 0)
+
+    def summary(self) -> str:
+        lines = [f"noise estimate: {self.iterations} EM iterations, "
+                 f"{'converged' if self.converged else 'NOT converged'}, log p(Y) "
+                 f"{self.log_likelihood[0]:.6g} -> {self.log_likelihood[-1]:.6g}"]
+        lines.append(f"  {'sensor':<28} {'std':>10} {'± se':>9} {'z mean':>7} {'z std':>6}")
+        for n, v in self.sensor_std.items():
+            zm, zs = self.standardized.get(n, (np.nan, np.nan))
+            lines.append(f"  {n:<28} {v:>10.4g} {self.sensor_std_se[n]:>9.2g} {zm:>7.2f} {zs:>6.2f}")
+        lines.append(f"  {'drift (per frame)':<28} {'std':>10} {'± se':>9}")
+        for n, v in self.drift_std.items():
+            lines.append(f"  {n:<28} {v:>10.4g} {self.drift_std_se[n]:>9.2g}")
+        lines += [f"  warning: {w}" for w in self.warnings]
+        return "\n".join(lines)
+
+
+# ------------------------------------------------------------------ parameter groups
+def _sensor_groups(model: KinematicModel, per: str) -> tuple[list[str], list[np.ndarray]]:
+    """Names and residual rows of each V group."""
+    names, rows = [], []
+    snames = model.sensor_names()
+    ends = np.append(model.r_start, model.nR)
+    for s in range(model.n_sensors):
+        r = np.arange(ends[s], ends[s + 1])
+        if per == "sensor":
+            names.append(snames[s])
+            rows.append(r)
+        else:
+            names += [model.residual_names[i] for i in r]
+            rows += [np.array([i]) for i in r]
+    return names, rows
+
+
+def _drift_groups(model: KinematicModel, p_idx: np.ndarray, drift: str) -> tuple[list[str], list[np.ndarray]]:
+    """Names and positions within ``p_idx`` of each R group."""
+    if drift == "entry":
+        return [model.state_names[i] for i in p_idx], [np.array([k]) for k in range(p_idx.size)]
+    seg_of = np.repeat(np.arange(model.n_segments), model.x_size)
+    names, groups = [], []
+    for s in dict.fromkeys(int(v) for v in seg_of[p_idx]):
+        for sp, label in ((1, "translation"), (2, "rotation")):
+            k = np.flatnonzero((seg_of[p_idx] == s) & (model.state_spatial[p_idx] == sp))
+            if k.size:
+                names.append(f"{model.names[s]}.{label}")
+                groups.append(k)
+    return names, groups
+
+
+@dataclass
+class _Stats:
+    """Sufficient statistics of one E-step and its log-likelihood."""
+
+    loglik: float
+    Sr: np.ndarray  #: (nR,) Σ E[r²] over observed samples
+    nr: np.ndarray  #: (nR,) observed samples
+    Sd: np.ndarray  #: (nPa,) Σ E[d²] over Brownian links
+    nd: int  #: Brownian links per entry (all trials)
+    mu1: list[np.ndarray]  #: per trial X_1 ⊖ x0_p
+    var1: list[np.ndarray]  #: per trial diag Σ_1
+    z_sum: np.ndarray  #: (nS,) Σ standardised residual rows
+    z_sq: np.ndarray  #: (nS,) Σ their squares
+    z_n: np.ndarray  #: (nS,) rows counted
+
+
+def _e_step(problem: GraphProblem, Xp: list[np.ndarray], w: np.ndarray, F: float) -> _Stats:
+    """Moments of the residuals and Brownian increments under the Laplace posterior at (Xp, w),
+    and ``log p(Y)`` (module docstring). ``problem`` must have a diagonal ``V`` and no robust
+    loss; ``F`` is its objective at (Xp, w)."""
+    m = problem.model
+    npa = problem.nPa
+    v = np.diag(problem.priors.V)
+    with single_threaded_blas():
+        _, _, chains, Rw = solve_linear(problem, Xp, w)
+    Sig_W = upper_covariance(Rw)
+    logdet_H = 2.0 * float(np.sum(np.log(np.abs(np.diag(Rw))))) if Rw.size else 0.0
+    Sr, nr = np.zeros(m.nR), np.zeros(m.nR)
+    Sd = np.zeros(npa)
+    nd = 0
+    mu1, var1 = [], []
+    nS = m.n_sensors
+    z_sum, z_sq, z_n = np.zeros(nS), np.zeros(nS), np.zeros(nS)
+    for i, (ch, X) in enumerate(zip(chains, Xp)):
+        T = X.shape[0]
+        if ch is not None:
+            logdet_H += 2.0 * float(np.sum(np.log(np.abs(np.einsum("tii->ti", ch.R)))))
+            cov, cw, lag = chain_lag_covariances(ch, Sig_W)
+        else:
+            cov, cw, lag = np.zeros((T, 0, 0)), np.zeros((T, 0, problem.nWa)), np.zeros((max(T - 1, 0), 0, 0))
+        Y = problem.Ys[i]
+        for a in range(0, T, CHUNK):
+            b = min(a + CHUNK, T)
+            lin = problem.evaluate_block(Y[a:b], problem.whitening(Y[a:b]), X[a:b], w, jacobian=True)
+            obs = ~np.isnan(lin.residual)
+            A, B = lin.A_meas, lin.B_meas  # whitened: rows of L_V⁻¹ J
+            q = np.einsum("tri,tij,trj->tr", A, cov[a:b], A)
+            if problem.nWa:
+                q += 2.0 * np.einsum("tri,tij,trj->tr", A, cw[a:b], B)
+                q += np.einsum("tri,ij,trj->tr", B, Sig_W, B)
+            e2 = lin.e_meas**2
+            Sr += np.sum(np.where(obs, (e2 + q) * v, 0.0), axis=0)
+            nr += obs.sum(axis=0)
+            # standardised residual: r̂ has covariance V - J Σ Jᵀ (whitened: 1 - q)
+            z = np.where(obs, lin.e_meas / np.sqrt(np.maximum(1.0 - q, 1e-12)), 0.0)
+            z_sum += np.add.reduceat(z, m.r_start, axis=1).sum(axis=0) if nS else 0.0
+            z_sq += np.add.reduceat(z**2, m.r_start, axis=1).sum(axis=0) if nS else 0.0
+            z_n += np.add.reduceat(obs.astype(float), m.r_start, axis=1).sum(axis=0) if nS else 0.0
+        if npa:
+            mu1.append(problem.minus_p(X[0], problem.x0[problem.p_idx]))
+            var1.append(np.diag(cov[0]).copy())
+            if T > 1:
+                d = problem.minus_p(X[1:], X[:-1])
+                if problem.rot_p.size:
+                    Dn, Dp = problem.minus_jacobians_p(d)
+                    var = (np.einsum("tij,tjk,tik->ti", Dn, cov[1:], Dn) + np.einsum("tij,tjk,tik->ti", Dp, cov[:-1], Dp)
+                           + 2.0 * np.einsum("tij,tjk,tik->ti", Dp, lag, Dn))
+                else:
+                    var = np.einsum("tii->ti", cov[1:]) + np.einsum("tii->ti", cov[:-1]) - 2.0 * np.einsum("tii->ti", lag)
+                Sd += np.sum(d**2 + var, axis=0)
+                nd += T - 1
+    n_trials = problem.n_trials
+    ll = -F - 0.5 * float(np.sum(nr * np.log(2.0 * np.pi * v))) - 0.5 * logdet_H
+    if problem.nWa:
+        ll += float(np.linalg.slogdet(problem.Lw_inv)[1])
+    if npa:
+        ll += n_trials * float(np.linalg.slogdet(problem.Lc_inv)[1]) + nd * float(np.linalg.slogdet(problem.LQ_inv)[1])
+    return _Stats(ll, Sr, nr, Sd, nd, mu1, var1, z_sum, z_sq, z_n)
+
+
+# ------------------------------------------------------------------ parameters <-> priors
+@dataclass
+class _Theta:
+    """Log-variances of the groups, and the first frame's prior on the estimated entries."""
+
+    uV: np.ndarray
+    uR: np.ndarray
+    x0p: np.ndarray
+    s0p: np.ndarray
+
+
+class _Layout:
+    def __init__(self, model: KinematicModel, priors: Priors, p_idx: np.ndarray, per: str, drift: str):
+        self.model, self.base, self.p_idx = model, priors, p_idx
+        self.v_names, self.v_rows = _sensor_groups(model, per)
+        self.r_names, self.r_groups = _drift_groups(model, p_idx, drift)
+
+    def theta_of(self, priors: Priors) -> _Theta:
+        v, r = np.diag(priors.V), np.diag(priors.R)[self.p_idx]
+        return _Theta(np.log(np.array([v[g].mean() for g in self.v_rows])),
+                      np.log(np.array([r[g].mean() for g in self.r_groups])),
+                      priors.x0[self.p_idx].copy(), np.diag(priors.S0)[self.p_idx].copy())
+
+    def priors_of(self, th: _Theta) -> Priors:
+        b = self.base
+        v = np.diag(b.V).copy()
+        for g, u in zip(self.v_rows, th.uV):
+            v[g] = np.exp(u)
+        R = np.diag(np.diag(b.R)).copy()
+        rp = np.diag(R)[self.p_idx].copy()
+        for g, u in zip(self.r_groups, th.uR):
+            rp[g] = np.exp(u)
+        R[self.p_idx, self.p_idx] = rp
+        x0 = b.x0.copy()
+        x0[self.p_idx] = th.x0p
+        S0 = b.S0.copy()
+        S0[self.p_idx, self.p_idx] = th.s0p
+        return Priors(x0, S0, R, np.diag(v))
+
+    def m_step(self, st: _Stats, th: _Theta, floor: _Theta, estimate_x0: bool) -> _Theta:
+        uV = np.array([np.log(max(st.Sr[g].sum() / st.nr[g].sum(), np.exp(f))) if st.nr[g].sum() else u
+                       for g, u, f in zip(self.v_rows, th.uV, floor.uV)])
+        uR = np.array([np.log(max(st.Sd[g].sum() / (st.nd * g.size), np.exp(f))) if st.nd else u
+                       for g, u, f in zip(self.r_groups, th.uR, floor.uR)])
+        x0p, s0p = th.x0p, th.s0p
+        if estimate_x0 and st.mu1:
+            mu = np.array(st.mu1)  # (n_trials, nPa): X_1 ⊖ x0_p
+            shift = mu.mean(axis=0)
+            x0p = th.x0p + shift  # additive update of the chart (exact without manifold rotations)
+            rp = np.exp(uR)[self._entry_group()]
+            s1 = np.mean(np.array(st.var1) + (mu - shift) ** 2, axis=0) - rp
+            s0p = np.maximum(s1, np.exp(floor.uR)[self._entry_group()])
+        return _Theta(uV, uR, x0p, s0p)
+
+    def _entry_group(self) -> np.ndarray:
+        out = np.zeros(self.p_idx.size, int)
+        for j, g in enumerate(self.r_groups):
+            out[g] = j
+        return out
+
+    def gradient(self, st: _Stats, th: _Theta) -> np.ndarray:
+        """Fisher-identity gradient of log p(Y) in the log-std of every group (V then R)."""
+        gv = [-st.nr[g].sum() + st.Sr[g].sum() / np.exp(u) for g, u in zip(self.v_rows, th.uV)]
+        gr = [-st.nd * g.size + st.Sd[g].sum() / np.exp(u) for g, u in zip(self.r_groups, th.uR)]
+        return np.array(gv + gr)
+
+
+def _mask_outliers(model: KinematicModel, Ys: list[np.ndarray], masks: list[np.ndarray]) -> list[np.ndarray]:
+    out = []
+    for Y, mk in zip(Ys, masks):
+        Y = Y.copy()
+        for s in np.flatnonzero(mk.any(axis=0)):
+            Y[mk[:, s], model.sensor_y_rows(int(s))] = np.nan
+        out.append(Y)
+    return out
+
+
+def _check_options(per: str, drift: str, max_iterations, tol, uncertainty: str, outlier_rounds) -> None:
+    if per not in ("sensor", "axis"):
+        raise OptionError(f"per must be 'sensor' or 'axis', got {per!r}")
+    if drift not in ("entry", "joint"):
+        raise OptionError(f"drift must be 'entry' or 'joint', got {drift!r}")
+    if uncertainty not in ("curvature", "none"):
+        raise OptionError(f"uncertainty must be 'curvature' or 'none', got {uncertainty!r}")
+    for name, val in (("max_iterations", max_iterations), ("outlier_rounds", outlier_rounds)):
+        if not isinstance(val, (int, np.integer)) or isinstance(val, bool) or val < 1:
+            raise OptionError(f"{name} must be an integer >= 1, got {val!r}")
+    if not isinstance(tol, (int, float)) or isinstance(tol, bool) or not np.isfinite(tol) or tol < 0:
+        raise OptionError(f"tol must be a finite number >= 0, got {tol!r}")
+
+
+# ------------------------------------------------------------------ EM
+def estimate_noise(model: KinematicModel, Ys, priors: Priors, *, per: str = "sensor", drift: str = "entry",
+                   estimate_x0: bool = False, max_iterations: int = 100, tol: float = 1e-5,
+                   mode: int = 3, config: SmootherConfig | None = None, uncertainty: str = "curvature",
+                   max_halvings: int = 6, outlier_rounds: int = 3) -> NoiseEstimate:
+    """Estimate ``V`` (per sensor or per residual row) and ``R`` (per time-varying entry or per
+    joint) by EM on the batch smoother (module docstring for the equations).
+
+    ``Ys``: one (T, nY) trial or a list of trials sharing the noise and the constants;
+    ``priors``: the starting noise (its ``V``, ``R`` are used through their diagonals) and the
+    constants' prior, which is kept; ``estimate_x0``: also the first frame's prior on the
+    time-varying entries; ``tol``: stop when an iteration gains less than ``tol`` nats of
+    ``log p(Y)`` per observed residual row; ``config``: the smoother's options (its
+    ``outliers`` rule decides the samples left out of the V update; ``robust`` losses are not
+    used during EM); ``uncertainty``: ``"curvature"`` (one extra E-step per parameter) or
+    ``"none"``; ``max_halvings``: of the safeguarded M-step; ``outlier_rounds``: EM runs at
+    most this many times as the outlier set settles. Returns a :class:`NoiseEstimate`.
+    """
+    _check_options(per, drift, max_iterations, tol, uncertainty, outlier_rounds)
+    cfg = config or SmootherConfig()
+    Ys = [Ys] if isinstance(Ys, np.ndarray) and np.ndim(Ys) == 2 else list(Ys)
+    base = check_priors(model, priors)
+    notes: list[str] = []
+    if np.count_nonzero(base.V - np.diag(np.diag(base.V))) or np.count_nonzero(base.R - np.diag(np.diag(base.R))):
+        notes.append("the starting V or R is not diagonal: EM estimates diagonal ones (the off-diagonal terms are dropped)")
+    base = Priors(base.x0, base.S0, np.diag(np.diag(base.R)), np.diag(np.diag(base.V)))
+    t_start = time.perf_counter()
+    full = GraphProblem.create(model, Ys, base, mode=mode, rotations=cfg.rotations)
+    lay = _Layout(model, base, full.p_idx, per, drift)
+    th = lay.theta_of(base)
+    floor = _Theta(th.uV + np.log(VARIANCE_FLOOR), th.uR + np.log(VARIANCE_FLOOR), th.x0p, th.s0p)
+    em_cfg = replace(cfg, outliers=None, robust=None, warn=False, marginals=False, verbose=False, callback=None)
+    n_obs = 1.0
+
+    def solve(theta: _Theta, Y_use: list[np.ndarray], X_init) -> tuple[SmootherResult, _Stats]:
+        prob = GraphProblem.create(model, Y_use, lay.priors_of(theta), mode=mode, rotations=cfg.rotations)
+        res = solve_problem(prob, em_cfg, X_init)
+        Xp = [e.X[:, prob.p_idx] for e in res.estimates]
+        w = res.estimates[0].X[0, prob.w_idx]
+        return res, _e_step(prob, Xp, w, res.objective)
+
+    # the samples left out: the smoother's own rule at the starting noise
+    first = solve_problem(full, replace(cfg, warn=False, marginals=False))
+    masks = first.outliers if cfg.outliers is not None else [np.zeros((Y.shape[0], model.n_sensors), bool) for Y in Ys]
+    X_cur = [e.X for e in first.estimates]
+    history: list[float] = []
+    rounds: list[int] = []
+    halvings: list[int] = []
+    seconds: list[float] = []
+    converged = False
+    stalled = False
+    st = None
+    for rnd in range(outlier_rounds):
+        Y_use = _mask_outliers(model, Ys, masks)
+        t0 = time.perf_counter()
+        res, st = solve(th, Y_use, X_cur)
+        seconds.append(time.perf_counter() - t0)
+        n_obs = max(float(st.nr.sum()), 1.0)
+        X_cur = [e.X for e in res.estimates]
+        history.append(st.loglik)
+        rounds.append(rnd)
+        halvings.append(0)
+        converged = False
+        for _ in range(max_iterations):
+            t0 = time.perf_counter()
+            target = lay.m_step(st, th, floor, estimate_x0)
+            alpha, accepted = 1.0, False
+            for h in range(max_halvings + 1):
+                cand = _Theta(th.uV + alpha * (target.uV - th.uV), th.uR + alpha * (target.uR - th.uR),
+                              th.x0p + alpha * (target.x0p - th.x0p),
+                              np.exp(np.log(th.s0p) + alpha * (np.log(target.s0p) - np.log(th.s0p))))
+                res_c, st_c = solve(cand, Y_use, X_cur)
+                if st_c.loglik >= st.loglik:
+                    accepted = True
+                    break
+                alpha *= 0.5
+            if not accepted:
+                stalled = True
+                converged = True  # no ascent along the EM direction: a stationary point
+                break
+            gain = st_c.loglik - st.loglik
+            th, st, res = cand, st_c, res_c
+            X_cur = [e.X for e in res.estimates]
+            history.append(st.loglik)
+            rounds.append(rnd)
+            halvings.append(h)
+            seconds.append(time.perf_counter() - t0)
+            if cfg.verbose:
+                print(f"  EM iteration {len(history) - 1:3d}: log p(Y) {st.loglik:.10g} (+{gain:.3g}), "
+                      f"{h} halvings, {seconds[-1]:.2f} s")
+            if gain <= tol * n_obs:
+                converged = True
+                break
+        if cfg.outliers is None:
+            break
+        prob = GraphProblem.create(model, Ys, lay.priors_of(th), mode=mode, rotations=cfg.rotations)
+        new = detect_outliers(prob, [X[:, prob.p_idx] for X in X_cur], X_cur[0][0, prob.w_idx], cfg.outliers)
+        if all(np.array_equal(a, b) for a, b in zip(new, masks)):
+            break
+        masks = new
+    else:
+        if cfg.outliers is not None:
+            notes.append(f"the outlier set was still changing after {outlier_rounds} EM rounds")
+    t_em = time.perf_counter() - t_start
+    assert st is not None
+    est_priors = lay.priors_of(th)
+    # the answer at the estimated noise, with the user's options on all the data
+    final_cfg = replace(cfg, warn=False)
+    final = solve_problem(GraphProblem.create(model, Ys, est_priors, mode=mode, rotations=cfg.rotations),
+                          final_cfg, X_init=X_cur)
+    # uncertainty: curvature of log p(Y) in log-std (Fisher-identity gradient, finite differences)
+    P = len(lay.v_rows) + len(lay.r_groups)
+    se_u = np.full(P, np.nan)
+    if uncertainty == "curvature":
+        Y_use = _mask_outliers(model, Ys, masks)
+        g0 = lay.gradient(st, th)
+        Hm = np.zeros((P, P))
+        for j in range(P):
+            d = np.zeros(P)
+            d[j] = CURVATURE_STEP
+            nv = len(lay.v_rows)
+            # a step of h in log-std is 2h in log-variance
+            cand = _Theta(th.uV + 2 * d[:nv], th.uR + 2 * d[nv:], th.x0p, th.s0p)
+            _, st_j = solve(cand, Y_use, X_cur)
+            Hm[:, j] = (lay.gradient(st_j, cand) - g0) / CURVATURE_STEP
+        Hm = 0.5 * (Hm + Hm.T)
+        try:
+            cov_u = np.linalg.inv(-Hm)
+            se_u = np.sqrt(np.where(np.diag(cov_u) > 0, np.diag(cov_u), np.nan))
+        except np.linalg.LinAlgError:
+            notes.append("the curvature of the marginal likelihood is singular: no standard errors")
+    std_v, std_r = np.exp(0.5 * th.uV), np.exp(0.5 * th.uR)
+    nv = len(lay.v_rows)
+    sensor_std = dict(zip(lay.v_names, map(float, std_v)))
+    drift_std = dict(zip(lay.r_names, map(float, std_r)))
+    sensor_se = dict(zip(lay.v_names, map(float, std_v * se_u[:nv])))
+    drift_se = dict(zip(lay.r_names, map(float, std_r * se_u[nv:])))
+    snames = model.sensor_names()
+    standardized = {}
+    for s in range(model.n_sensors):
+        n = st.z_n[s]
+        if n:
+            mu = st.z_sum[s] / n
+            standardized[snames[s]] = (float(mu), float(np.sqrt(max(st.z_sq[s] / n - mu**2, 0.0))))
+    notes += _loose_sensors(model, lay, std_v)
+    if not converged:
+        notes.append(f"EM did not converge in {max_iterations} iterations (the last gained more than "
+                     f"tol={tol:g} nats per observed row); raise max_iterations")
+    if np.any(np.array(halvings) > 0):
+        notes.append(f"{int(np.count_nonzero(np.array(halvings)))} M-step(s) had to be shortened to keep "
+                     "log p(Y) from falling (the model is linearised at a moving MAP)")
+    notes += final.warnings
+    if cfg.warn:
+        for msg in notes:
+            warnings.warn(msg, MocapGraphWarning, stacklevel=2)
+    info = {"round": rounds, "halvings": halvings, "seconds": seconds, "em_seconds": t_em,
+            "stalled": stalled, "outliers": masks, "n_observed_rows": n_obs}
+    return NoiseEstimate(sensor_std, drift_std, sensor_se, drift_se, uncertainty, est_priors, history,
+                         final, standardized, converged, notes, info)
+
+
+def _loose_sensors(model: KinematicModel, lay: _Layout, std_v: np.ndarray) -> list[str]:
+    """A warning per sensor (group) whose std is over LOOSE_SENSOR_FACTOR x the median of its kind."""
+    kind = np.array([model.sensor[model.sensor_segments[model.residual_sensor[g[0]]]] for g in lay.v_rows])
+    out = []
+    for k in np.unique(kind):
+        sel = np.flatnonzero(kind == k)
+        if sel.size < 3:
+            continue
+        med = float(np.median(std_v[sel]))
+        for j in sel:
+            if std_v[j] > LOOSE_SENSOR_FACTOR * med:
+                out.append(f"sensor {lay.v_names[j]!r}: estimated noise std {std_v[j]:.3g} is "
+                           f"{std_v[j] / med:.1f}x the median of the {SensorType(k).name.lower()} sensors "
+                           f"({med:.3g}): a loose marker or a bad camera?")
+    return out
+
