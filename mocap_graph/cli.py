@@ -7,10 +7,18 @@ Commands:
   their errors against the truth and the smoother's calibration, write a PNG.
 - ``hand``: the same estimators on the toolbox's hand recording (needs the data folder, see
   :mod:`mocap_graph.data`), with the calibration and which constants the recording determines.
-- ``check FILE``: the original's observability test on a segment matrix in a text file (N rows of
-  5 integers ``parent joint sensor axis category``), with the unobservable directions named.
+- ``check MODEL``: the original's observability test on a model: a segment matrix in a text file
+  (N rows of 5 integers ``parent joint sensor axis category``), an ``.osim`` or a ``.toml``
+  model file, with the unobservable directions named.
+- ``fit MODEL DATA [DATA ...]``: one subject from a lab's files (:func:`mocap_graph.fit.fit`):
+  marker names, units and up axis reconciled, initial pose from the markers, the batch smoother
+  (or the filter) on every trial with one calibration, outputs written to ``--out``.
+- ``compare MODEL DATA``: the Gauss-Newton filter and the smoother on one trial, side by side.
 
-Tables go to stdout, progress to stderr. Exit codes: 0 success, 2 bad input or missing data.
+Tables go to stdout, progress to stderr (a bar when stderr is a terminal and ``tqdm`` is
+installed, plain lines otherwise). Exit codes: 0 success, 2 bad input or missing data (one
+``error:`` line naming the file and the problem, checked before long work), 1 an internal error
+(one line; the traceback only with ``MOCAP_GRAPH_DEBUG=1``).
 """
 
 from __future__ import annotations
@@ -27,6 +35,7 @@ import numpy as np
 __all__ = ["EstimatorRun", "error_metrics", "main"]
 
 EXIT_OK = 0
+EXIT_INTERNAL = 1
 EXIT_INPUT = 2
 
 
@@ -170,21 +179,27 @@ def _plot(out: str, make: Callable[[], Any]) -> bool:
 
 
 # ----------------------------------------------------------------------------- commands
-def _check_out(out: str) -> None:
-    """Before any long work: the plot's folder must exist (OptionError naming it)."""
+def _check_out(out: str) -> str:
+    """Before any long work: the plot's folder must exist (OptionError naming it). Returns the
+    path really written: ``.png`` is appended when ``out`` has no extension (as matplotlib
+    does), so the path printed is the file's."""
     from pathlib import Path
 
     from .errors import OptionError
 
-    folder = Path(out).expanduser().resolve().parent
+    p = Path(out).expanduser()
+    if p.is_dir():
+        raise OptionError(f"--out {out}: is a folder; give a file name such as {p / 'plot.png'}")
+    folder = p.resolve().parent
     if not folder.is_dir():
         raise OptionError(f"--out {out}: the folder {folder} does not exist")
+    return out if p.suffix else out + ".png"
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
     import mocap_graph as mg
 
-    _check_out(args.out)
+    args.out = _check_out(args.out)
     if args.frames < 10:
         _progress(f"error: --frames must be at least 10, got {args.frames}")
         return EXIT_INPUT
@@ -249,7 +264,10 @@ def cmd_hand(args: argparse.Namespace) -> int:
 
     from .errors import DataNotFoundError
 
-    _check_out(args.out)
+    args.out = _check_out(args.out)
+    if args.frames < 0:
+        _progress(f"error: --frames must be a positive number of frames (or 0 for all), got {args.frames}")
+        return EXIT_INPUT
 
     try:
         model, Y = _load_hand(args.file)
@@ -308,34 +326,10 @@ def cmd_hand(args: argparse.Namespace) -> int:
 
 
 def _read_segment_file(path: str) -> np.ndarray:
-    """N x 5 integers from a text file (whitespace or commas; '#' and '%' start comments)."""
-    from .errors import DataNotFoundError, ModelError
+    """N x 5 integers from a text file (:func:`mocap_graph.fit.read_segment_file`)."""
+    from .fit import read_segment_file
 
-    p = Path(path)
-    if not p.is_file():
-        raise DataNotFoundError(f"segment file {path!r} does not exist")
-    rows: list[list[float]] = []
-    try:
-        content = p.read_bytes().decode("utf-8")
-    except UnicodeDecodeError as exc:
-        raise ModelError(f"{path}: not a text file (byte {exc.start + 1} is not UTF-8); a segment "
-                         "file holds N rows of 5 integers") from None
-    for lineno, line in enumerate(content.splitlines(), start=1):
-        text = line.split("#")[0].split("%")[0].replace(",", " ").strip()
-        if not text:
-            continue
-        try:
-            vals = [float(v) for v in text.split()]
-        except ValueError:
-            raise ModelError(f"{path}, line {lineno} (segment row {len(rows) + 1}): "
-                             f"not numbers: {line.strip()!r}") from None
-        if len(vals) != 5:
-            raise ModelError(f"{path}, line {lineno} (segment row {len(rows) + 1}): expected 5 "
-                             f"values [parent joint sensor axis category], got {len(vals)}")
-        rows.append(vals)
-    if not rows:
-        raise ModelError(f"{path}: no segment rows found")
-    return np.array(rows)
+    return read_segment_file(path)
 
 
 def cmd_check(args: argparse.Namespace) -> int:
@@ -344,9 +338,14 @@ def cmd_check(args: argparse.Namespace) -> int:
     from .model import KinematicModel
     from .observability import observability
 
+    from .fit import load_model
+
     try:
-        seg = _read_segment_file(args.segment_file)
-        model = KinematicModel.from_segment_matrix(seg)
+        if Path(args.segment_file).suffix.lower() in (".osim", ".toml"):
+            model = load_model(args.segment_file).model
+        else:
+            seg = _read_segment_file(args.segment_file)
+            model = KinematicModel.from_segment_matrix(seg)
     except MocapGraphError as exc:
         _progress(f"error: {exc}")
         return EXIT_INPUT
@@ -362,6 +361,167 @@ def cmd_check(args: argparse.Namespace) -> int:
             print(f"{t.verdict}:")
             print("\n".join(str(t).splitlines()[1:]))
     return EXIT_OK
+
+
+# ----------------------------------------------------------------------------- fit / compare
+class _Progress:
+    """Progress on stderr: a ``tqdm`` bar (one step per message) when stderr is a terminal and
+    ``tqdm`` is installed (extra ``progress``), otherwise one plain line per message."""
+
+    def __init__(self) -> None:
+        self.bar: Any = None
+        if sys.stderr.isatty():
+            try:
+                from tqdm import tqdm  # type: ignore[import-untyped]
+
+                self.bar = tqdm(total=None, file=sys.stderr, unit="step", leave=False)
+            except ImportError:
+                self.bar = None
+
+    def __call__(self, msg: str) -> None:
+        if self.bar is not None:
+            self.bar.set_description_str(msg[:70])
+            self.bar.update(1)
+        else:
+            _progress(msg)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+def _check_inputs(args: argparse.Namespace) -> None:
+    """Before any long work: every input file exists and has a known extension, the output
+    folder can be made (errors name the file)."""
+    from .errors import DataNotFoundError, OptionError
+
+    files = [("model", args.model)] + [("data", d) for d in args.data] + \
+        [("static", s) for s in (getattr(args, "static", None) or [])]
+    if getattr(args, "map", None):
+        files.append(("mapping", args.map))
+    for what, f in files:
+        p = Path(f)
+        if not p.exists():
+            raise DataNotFoundError(f"{what} file {f} does not exist")
+        if p.is_dir():
+            raise OptionError(f"{what} file {f}: is a folder, not a file")
+    known = (".c3d", ".csv", ".trc", ".tsv")
+    for what, f in files:
+        if what in ("data", "static") and Path(f).suffix.lower() not in known:
+            raise OptionError(f"{what} file {f}: unknown marker file extension {Path(f).suffix or '(none)'!r} "
+                              f"(known: {', '.join(known)})")
+        if what == "mapping" and Path(f).suffix.lower() not in (".csv", ".yaml", ".yml"):
+            raise OptionError(f"mapping file {f}: expected .csv or .yaml")
+    out = getattr(args, "out", None)
+    if out is not None:
+        o = Path(out).expanduser()
+        if o.exists() and not o.is_dir():
+            raise OptionError(f"--out {out}: exists and is not a folder")
+        if not o.exists() and not o.resolve().parent.is_dir():
+            raise OptionError(f"--out {out}: its parent folder {o.resolve().parent} does not exist")
+
+
+def _write_fit_plots(res: Any, out: Path) -> list[Path]:
+    """One figure per trial of the smoothed coordinates with ±1.96 SE bands and one of the
+    residuals, each saved atomically (temporary file in the folder, then ``os.replace``)."""
+    import os
+    import tempfile
+
+    from .plotting import plot_residuals, plot_states, pyplot
+
+    plt = pyplot()
+    paths = []
+    for k, t in enumerate(res.trials):
+        stem = Path(t.name).stem
+        est = t.estimate
+        tv = [est.model.state_names[i] for i in est.model.time_varying_indices][:12]
+        for kind, make in (("coordinates", lambda: plot_states({res.method: est}, names=tv, dt=t.data.dt)),
+                           ("residuals", lambda: plot_residuals(est, dt=t.data.dt))):
+            fig = make()
+            target = out / f"{stem}_{kind}.png"
+            fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".png", dir=out)
+            os.close(fd)
+            try:
+                fig.savefig(tmp, dpi=100)
+                os.replace(tmp, target)
+            finally:
+                if os.path.exists(tmp):
+                    os.unlink(tmp)
+                plt.close(fig)
+            paths.append(target)
+    return paths
+
+
+def cmd_fit(args: argparse.Namespace) -> int:
+    from .fit import fit
+
+    _check_inputs(args)
+    bar = _Progress()
+    try:
+        res = fit(args.model, args.data, static=args.static, mapping=args.map, method=args.method,
+                  up_axis=args.up_axis, estimate=args.estimate, progress=bar)
+    finally:
+        bar.close()
+    print(res.summary())
+    out = Path(args.out)
+    paths = res.write(out)
+    if args.plots:
+        from .errors import MissingExtraError
+
+        try:
+            paths += _write_fit_plots(res, out)
+        except MissingExtraError as exc:
+            _progress(f"plots skipped: {exc}")
+    print(f"wrote {len(paths)} files to {out.resolve()}:")
+    for p in paths:
+        print(f"  {p.name}")
+    return EXIT_OK
+
+
+def cmd_compare(args: argparse.Namespace) -> int:
+    from .fit import compare
+
+    args.static, args.out, args.data = None, None, [args.data]
+    _check_inputs(args)
+    bar = _Progress()
+    try:
+        res = compare(args.model, args.data[0], mapping=args.map, up_axis=args.up_axis, estimate=args.estimate,
+                      progress=bar)
+    finally:
+        bar.close()
+    print(res.comparison)
+    return EXIT_OK
+
+
+_FIT_EPILOG = """examples:
+  mocap-graph fit subject01_simbody.osim subject01_walk1.trc --static subject01_static.trc
+      OpenSim's gait tutorial: marker offsets calibrated on both trials, results in ./fit_out
+  mocap-graph fit wu.osim markers_analogs.c3d --out arm
+      a Vicon C3D (subject prefixes matched, labels without a model marker listed and ignored)
+  mocap-graph fit model.osim trial.c3d --map names.csv --up-axis z --estimate none
+      lab labels mapped by a CSV 'model_name,data_label', z-up data, the model's constants kept
+
+outputs (in --out): <trial>.mot (coordinates: degrees for rotations, metres for translations),
+<trial>_stderr.sto/.csv (their standard errors), <trial>_markers.trc (model-predicted markers,
+gaps filled), calibration.csv/.json (constants with standard errors, least-identified
+directions), fit.npz (everything); with --plots, PNG figures.
+exit codes: 0 ok, 2 bad input (one 'error:' line), 1 internal error."""
+
+
+def _add_fit_options(f: argparse.ArgumentParser, *, full: bool) -> None:
+    f.add_argument("model", help="model: .osim, .toml model file, or a segment-matrix text file")
+    if full:
+        f.add_argument("data", nargs="+", help="marker trials (.trc, .c3d, .tsv, .csv)")
+        f.add_argument("--static", nargs="+", default=None, metavar="STATIC",
+                       help="static (calibration) trials, fitted with the others (one calibration)")
+    else:
+        f.add_argument("data", help="one marker trial (.trc, .c3d, .tsv, .csv)")
+    f.add_argument("--map", default=None, metavar="MAP",
+                   help="marker mapping file: CSV 'model_name,data_label' or flat YAML 'model_name: data_label'")
+    f.add_argument("--up-axis", default=None, choices=["x", "y", "z", "-x", "-y", "-z"],
+                   help="the data's vertical axis (default: detected and rotated onto the model's)")
+    f.add_argument("--estimate", default="markers", choices=["markers", "all", "none"],
+                   help="constants estimated: marker offsets only (default), all, or none")
 
 
 # ----------------------------------------------------------------------------- entry point
@@ -387,13 +547,34 @@ def build_parser() -> argparse.ArgumentParser:
     h.add_argument("--frames", type=int, default=0, help="use only the first N frames")
     h.add_argument("--out", default="mocap_graph_hand.png", help="PNG path (default %(default)s)")
     h.set_defaults(func=cmd_hand)
-    c = sub.add_parser("check", help="observability test of a segment matrix (text file, N x 5)",
+    c = sub.add_parser("check", help="observability test of a model (segment file, .osim, .toml)",
                        description="The original toolbox's check(): can the time-varying "
-                                   "entries and the constants be estimated from the sensors?")
-    c.add_argument("segment_file", help="text file: one row per segment, "
-                                        "'parent joint sensor axis category'")
+                                   "entries and the constants be estimated from the sensors?",
+                       epilog="examples:\n  mocap-graph check arm.txt\n  mocap-graph check subject01_simbody.osim",
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    c.add_argument("segment_file", metavar="MODEL",
+                   help="text file (one row per segment, 'parent joint sensor axis category'), "
+                        ".osim or .toml model")
     c.add_argument("--seed", type=int, default=0, help="random seed of the configurations")
     c.set_defaults(func=cmd_check)
+    f = sub.add_parser("fit", help="fit a model to marker trials (one subject), write the results",
+                       description="Fit MODEL to the marker trials DATA (and --static trials): names, "
+                                   "units and up axis reconciled, initial pose from the markers, one "
+                                   "calibration shared by all trials, outputs written to --out.",
+                       epilog=_FIT_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    _add_fit_options(f, full=True)
+    f.add_argument("--out", default="fit_out", metavar="DIR", help="output folder (default %(default)s)")
+    f.add_argument("--method", default="smoother", choices=["filter", "smoother", "both"],
+                   help="batch smoother (default), Gauss-Newton filter, or both (compared)")
+    f.add_argument("--plots", action="store_true", help="also write PNG figures (extra 'plot')")
+    f.set_defaults(func=cmd_fit)
+    cp = sub.add_parser("compare", help="Gauss-Newton filter vs batch smoother on one trial",
+                        description="Run the Gauss-Newton filter and the batch smoother on one trial "
+                                    "and print, per coordinate, their RMS difference and standard errors.",
+                        epilog="example:\n  mocap-graph compare subject01_simbody.osim subject01_walk1.trc",
+                        formatter_class=argparse.RawDescriptionHelpFormatter)
+    _add_fit_options(cp, full=False)
+    cp.set_defaults(func=cmd_compare)
     return p
 
 
@@ -426,6 +607,17 @@ def main(argv: Sequence[str] | None = None) -> int:
         where = f"{exc.filename}: " if getattr(exc, "filename", None) else ""
         print(f"error: {where}{exc.strerror or exc}", file=sys.stderr)
         return EXIT_INPUT
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+    except Exception as exc:  # a bug: one line, the traceback only when asked for
+        import os
+
+        if os.environ.get("MOCAP_GRAPH_DEBUG") == "1":
+            raise
+        print(f"error: internal error ({type(exc).__name__}: {str(exc)[:300]}); please report it "
+              "(set MOCAP_GRAPH_DEBUG=1 for the traceback)", file=sys.stderr)
+        return EXIT_INTERNAL
     finally:
         warnings.showwarning = previous
 

@@ -21,7 +21,7 @@ import numpy as np
 from .errors import DataShapeError, OptionError
 from .model import Category, KinematicModel
 
-__all__ = ["Priors", "check_priors", "compressed_priors"]
+__all__ = ["Priors", "check_priors", "compressed_priors", "constant_kinds", "physical_priors"]
 
 
 @dataclass(frozen=True)
@@ -114,3 +114,82 @@ def check_priors(model: KinematicModel, priors: Priors) -> Priors:
         i = int(np.flatnonzero(np.diag(out["V"]) <= 0)[0])
         raise DataShapeError(f"V diagonal entry {i + 1} ({model.residual_names[i]}) must be positive, got {np.diag(out['V'])[i]}")
     return Priors(x0, out["S0"], out["R"], out["V"])
+
+
+# ------------------------------------------------------------------------------ physical priors
+#: Length units the physical priors convert millimetres to (state units of the model).
+_MM_PER_UNIT = {"m": 1000.0, "cm": 10.0, "mm": 1.0}
+
+
+def constant_kinds(model: KinematicModel) -> dict[str, np.ndarray]:
+    """The constant entries by kind, as (nX,) bool masks (docs/priors.md, 'Physical priors'):
+
+    - ``"marker_offset"``: translational entries of a constant joint whose segment carries a
+      position sensor (a marker's attachment on its segment);
+    - ``"segment_length"``: the other constant translational entries (joint locations, bone
+      lengths);
+    - ``"axis"``: constant rotational entries (joint-frame orientations, locked hinges).
+    """
+    const = model.state_type == Category.CONSTANT
+    trans = model.state_spatial == 1
+    seg_of = np.repeat(np.arange(model.n_segments), model.x_size)
+    has_marker = np.asarray(model.sensor, int)[seg_of] == 2  # SensorType.POSITION
+    return {"marker_offset": const & trans & has_marker,
+            "segment_length": const & trans & ~has_marker,
+            "axis": const & ~trans}
+
+
+def physical_priors(model: KinematicModel, dt: float, *, units: str = "m", x0=None,
+                    marker_noise_mm: float = 10.0, orientation_noise_deg: float = 2.0,
+                    joint_speed_deg: float = 40.0, translation_speed_mm: float = 150.0,
+                    initial_angle_deg: float = 90.0, initial_translation_mm: float = 1000.0,
+                    marker_offset_mm: float = 20.0, segment_length_mm: float = 20.0,
+                    axis_deg: float = 10.0) -> Priors:
+    """``S0``, ``R``, ``V`` in physical units (the defaults of :func:`mocap_graph.fit.fit`).
+
+    Every argument is a standard deviation; lengths are given in mm and converted to the
+    model's ``units`` (``'m'``, ``'cm'`` or ``'mm'``), angles in degrees (converted to rad):
+
+    - ``V``: ``marker_noise_mm`` on every position row, ``orientation_noise_deg`` on
+      quaternion and goniometer rows (``V = diag(σ²)``);
+    - ``R = dt · diag(q²)`` on the time-varying entries (Brownian motion
+      ``x_{k+1} = x_k + w_k``, ``w_k ~ N(0, R)``): ``q = joint_speed_deg`` deg/√s on angles,
+      ``translation_speed_mm`` mm/√s on translations; zero on constants;
+    - ``S0``: ``initial_angle_deg`` / ``initial_translation_mm`` on the time-varying entries
+      (the first frame's spread around ``x0``: broad, the data place the first frame);
+      ``marker_offset_mm``, ``segment_length_mm``, ``axis_deg`` on the constants of each kind
+      of :func:`constant_kinds`.
+
+    ``x0`` (nX,) defaults to zeros. The defaults and the literature they come from are in
+    docs/priors.md ('Physical priors'); they were not tuned to any recording.
+    """
+    if units not in _MM_PER_UNIT:
+        raise OptionError(f"units must be one of {sorted(_MM_PER_UNIT)}, got {units!r}")
+    dt = float(np.asarray(dt, float).ravel()[0])
+    if not (np.isfinite(dt) and dt > 0):
+        raise OptionError(f"dt must be a positive number of seconds, got {dt}")
+    args = dict(marker_noise_mm=marker_noise_mm, orientation_noise_deg=orientation_noise_deg,
+                joint_speed_deg=joint_speed_deg, translation_speed_mm=translation_speed_mm,
+                initial_angle_deg=initial_angle_deg, initial_translation_mm=initial_translation_mm,
+                marker_offset_mm=marker_offset_mm, segment_length_mm=segment_length_mm,
+                axis_deg=axis_deg)
+    for name, v in args.items():
+        fv = float(v)
+        if not np.isfinite(fv) or fv < 0 or (fv == 0 and name in ("marker_noise_mm", "orientation_noise_deg")):
+            raise OptionError(f"physical_priors: {name} must be a finite standard deviation "
+                              f"{'> 0' if name.endswith('noise_mm') or name.endswith('noise_deg') else '>= 0'}, got {v!r}")
+    L = 1.0 / _MM_PER_UNIT[units]  # model units per mm
+    A = np.pi / 180.0
+    tv = model.state_type == Category.TIME_VARYING
+    ang = model.state_spatial == 2
+    kinds = constant_kinds(model)
+    std_s = np.zeros(model.nX)
+    std_s[tv & ang] = initial_angle_deg * A
+    std_s[tv & ~ang] = initial_translation_mm * L
+    std_s[kinds["marker_offset"]] = marker_offset_mm * L
+    std_s[kinds["segment_length"]] = segment_length_mm * L
+    std_s[kinds["axis"]] = axis_deg * A
+    q = np.where(tv, np.where(ang, joint_speed_deg * A, translation_speed_mm * L), 0.0)
+    v_std = np.where(model.residual_spatial == 1, marker_noise_mm * L, orientation_noise_deg * A)
+    x0 = np.zeros(model.nX) if x0 is None else np.asarray(x0, float).ravel()
+    return check_priors(model, Priors(x0, np.diag(std_s ** 2), np.diag(dt * q ** 2), np.diag(v_std ** 2)))
