@@ -5,6 +5,8 @@
 - :func:`read_mot` reads OpenSim ``.mot``/``.sto`` coordinates (:class:`Coordinates`);
 - :func:`import_osim` turns an ``.osim`` model into our :class:`~mocap_graph.model.KinematicModel`
   with the coordinate mapping and marker order (:class:`OsimImport`);
+- :func:`read_tsv` (Qualisys TSV) and :func:`read_csv_markers` (plain CSV) return :class:`MarkerData`;
+  :func:`read_sto_quaternions` reads OpenSense orientation tables (:class:`OrientationData`);
 - :func:`read_markers` picks the marker reader by extension (``.trc``, ``.c3d``, ``.tsv``, ``.csv``);
 - :func:`write_mot`, :func:`write_sto`, :func:`write_trc`, :func:`write_csv`, :func:`write_json`,
   :func:`write_npz` write results (:mod:`mocap_graph.io.writers`);
@@ -32,9 +34,12 @@ from .opensim import CoordinateMapping as CoordinateMapping
 from .opensim import OsimFormatError as OsimFormatError
 from .opensim import OsimImport as OsimImport
 from .opensim import import_osim as import_osim
+from .sto import OrientationData as OrientationData
+from .sto import read_sto_quaternions as read_sto_quaternions
 from .trc import FileFormatError as FileFormatError
 from .trc import MarkerData as MarkerData
 from .trc import read_trc as read_trc
+from .tsv import read_tsv as read_tsv
 from .writers import write_csv as write_csv
 from .writers import write_json as write_json
 from .writers import write_mot as write_mot
@@ -49,13 +54,16 @@ __all__ = [
            "FileFormatError",
            "MarkerData",
            "OsimFormatError",
+           "OrientationData",
            "OsimImport",
            "import_osim",
            "read_c3d",
            "read_csv_markers",
            "read_markers",
            "read_mot",
+           "read_sto_quaternions",
            "read_trc",
+           "read_tsv",
            "write_biomod",
            "write_csv",
            "write_json",
