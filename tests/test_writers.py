@@ -28,7 +28,7 @@ def _markers(T=6, M=3, seed=1, units="mm", rate=150.0):
     Y = rng.normal(scale=400.0, size=(T, 3 * M))
     Y[1, 0:3] = np.nan  # first marker missing
     Y[3, 3 * M - 3:] = np.nan  # last marker missing: trailing empty fields
-    labels = tuple(f"M{i}.x" if i == 0 else f"MK_{i}" for i in range(M))
+    labels = tuple(f"M{i}.x" if i == 0 else f"R ASIS {i}" if i == 1 else f"MK_{i}" for i in range(M))
     return MarkerData(labels, Y, rate, units, 0.1 + np.arange(T) / rate)
 
 
@@ -131,7 +131,8 @@ def test_trc_rejects_bad_input(tmp_path):
     cases = [
         (MarkerData(d.labels, d.Y[:, :-1], d.rate, d.units, d.time), DataShapeError, "9 column names"),
         (MarkerData(("a", "a", "b"), d.Y, d.rate, d.units, d.time), OptionError, "given twice"),
-        (MarkerData(("a", "b c", "d"), d.Y, d.rate, d.units, d.time), OptionError, "separator"),
+        (MarkerData(("a", "b\tc", "d"), d.Y, d.rate, d.units, d.time), OptionError, "separator"),
+        (MarkerData(("a", " b", "d"), d.Y, d.rate, d.units, d.time), OptionError, "leading or trailing blanks"),
         (MarkerData(d.labels, d.Y, 0.0, d.units, d.time), OptionError, "data.rate"),
         (MarkerData(d.labels, d.Y, d.rate, "milli metres", d.time), OptionError, "data.units"),
         (MarkerData(d.labels, d.Y, d.rate, d.units, d.time[::-1]), DataShapeError, "increase strictly"),

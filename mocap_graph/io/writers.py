@@ -169,7 +169,7 @@ def write_trc(path: str | Path, data: MarkerData) -> Path:
     """
     if not isinstance(data, MarkerData):
         raise OptionError(f"data must be a MarkerData, got {type(data).__name__}")
-    labels = _check_names(data.labels, "data.labels", forbid="\t\r\n ")
+    labels = _check_names(data.labels, "data.labels")  # a blank inside a label is fine (tab separated)
     if not labels:
         raise OptionError("data.labels is empty: a TRC file needs at least one marker")
     Y = _check_values(data.Y, 3 * len(labels), "data.Y")
