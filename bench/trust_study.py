@@ -105,9 +105,10 @@ def run_trial(seed: int, setting: str, n_frames: int) -> dict:
 
 def run_trust_study(n_trials: int = 30, n_frames: int = 1000,
                     settings: tuple[str, ...] = ("ratio50", "original"), seeds=None,
-                    progress: bool = False) -> dict:
+                    progress: bool = False, partial: str | None = None) -> dict:
     """The cross-validation study; returns ``{"rows": [...], "acceptance": [...],
-    "seconds": ...}``. ``seeds`` defaults to ``range(n_trials)``."""
+    "seconds": ...}``. ``seeds`` defaults to ``range(n_trials)``. With ``partial`` (a path), every
+    finished row is appended to that file as one JSON line (a long run leaves what finished)."""
     seeds = list(range(n_trials)) if seeds is None else list(seeds)
     for s in settings:
         if s not in SETTINGS:
@@ -122,6 +123,9 @@ def run_trust_study(n_trials: int = 30, n_frames: int = 1000,
                 row = dict(seed=seed, setting=s, frames=n_frames,
                            error=f"{type(exc).__name__}: {exc}", traceback=traceback.format_exc())
             rows.append(row)
+            if partial:
+                with open(partial, "a", encoding="utf-8") as fh:
+                    fh.write(json.dumps(row, default=float) + "\n")
             if progress:
                 print(format_row(row), flush=True)
     return dict(rows=rows, acceptance=acceptance(rows, settings),
@@ -333,7 +337,8 @@ def main(argv=None) -> dict:
         print("cross-validation study: 10% of the marker samples withheld; f = Gauss-Newton filter, "
               "s = default smoother; errors in mm, times in s")
         print(HEADER, flush=True)
-        trust = run_trust_study(args.trials, args.frames, settings, progress=True)
+        trust = run_trust_study(args.trials, args.frames, settings, progress=True,
+                                partial=str(Path(args.out).with_suffix(".partial.jsonl")))
         report["trust"] = trust
         print(f"({trust['seconds']:.0f} s for {args.trials} trials x {len(settings)} settings)")
     if not args.no_outliers:
