@@ -33,7 +33,7 @@ _CHILD = r"""
 import json, sys, warnings
 warnings.simplefilter("ignore")
 from mocap_graph.errors import MocapGraphError
-from mocap_graph.io import import_osim, read_c3d, read_mot, read_trc
+from mocap_graph.io import import_osim, read_c3d, read_csv_markers, read_mot, read_sto_quaternions, read_trc, read_tsv
 cases = json.load(open(sys.argv[1]))
 for i, kind, path, extra in cases:
     print(f"START {i}", flush=True)
@@ -48,6 +48,12 @@ for i, kind, path, extra in cases:
             import_osim(path)
         elif kind == "markerset":
             import_osim(extra, marker_set=path)
+        elif kind == "tsv":
+            read_tsv(path)
+        elif kind == "csv":
+            read_csv_markers(path)
+        elif kind == "stoq":
+            read_sto_quaternions(path)
         verdict = "OK"
     except MocapGraphError as exc:
         verdict = f"MG {type(exc).__name__}"
@@ -181,8 +187,40 @@ def _real_files(data_dir: Path) -> dict[str, list[Path]]:
     return found
 
 
+def _derived_files(data_dir: Path, out: Path) -> dict[str, list[Path]]:
+    """Formats with no real file in the data folder (Qualisys TSV, plain CSV, OpenSense
+    quaternion .sto), written from the real walking trial's first 60 frames: TSV with its column
+    header, CSV by ``write_csv`` with units in the names, quaternions from its coordinates."""
+    from mocap_graph.io import read_trc, write_csv
+
+    d = read_trc(data_dir / "opensim_gait2354" / "subject01_walk1.trc")
+    T = 60
+    Y = np.where(np.isnan(d.Y[:T]), 0.0, d.Y[:T])
+    hdr = [f"NO_OF_FRAMES\t{T}", "NO_OF_CAMERAS\t6", f"NO_OF_MARKERS\t{d.n_markers}", f"FREQUENCY\t{d.rate:g}",
+           "NO_OF_ANALOG\t0", "ANALOG_FREQUENCY\t0", "DESCRIPTION\t--", "TIME_STAMP\t2024-01-01, 10:00:00\t1.0",
+           "DATA_INCLUDED\t3D", "MARKER_NAMES\t" + "\t".join(d.labels),
+           "Frame\tTime\t" + "\t".join(f"{lab} {a}" for lab in d.labels for a in "XYZ")]
+    rows = [f"{i + 1}\t{d.time[i]:.5f}\t" + "\t".join(f"{x:.3f}" for x in Y[i]) for i in range(T)]
+    tsv = out / "walk_src.tsv"
+    tsv.write_text("\n".join(hdr + rows) + "\n")
+    cols = [f"{lab}_{a}" for lab in d.labels for a in "XYZ"]
+    csvp = write_csv(out / "walk_src.csv", cols, d.Y[:T], time=d.time[:T], units={c: d.units for c in cols})
+    P = d.positions()[:T, :8]
+    q = np.concatenate([np.ones((T, 8, 1)), np.nan_to_num(P) / 3000.0], axis=2)
+    q /= np.linalg.norm(q, axis=2, keepdims=True)
+    lines = [f"DataRate={d.rate:f}", "DataType=Quaternion", "version=3", "OpenSimVersion=4.1", "endheader",
+             "time\t" + "\t".join(f"imu_{j}" for j in range(8))]
+    lines += [f"{d.time[i]:g}\t" + "\t".join(",".join(repr(float(c)) for c in q[i, j]) for j in range(8))
+              for i in range(T)]
+    stoq = out / "orient_src.sto"
+    stoq.write_text("\n".join(lines) + "\n")
+    return {"tsv": [tsv], "csv": [csvp], "stoq": [stoq]}
+
+
 def _make_cases(data_dir: Path, out: Path, kinds: tuple[str, ...], seed: int) -> list[list]:
     files = _real_files(data_dir)
+    if any(k in ("tsv", "csv", "stoq") for k in kinds):
+        files.update(_derived_files(data_dir, out))
     rng = np.random.default_rng(seed)
     cases: list[list] = []
     for kind in kinds:
@@ -270,7 +308,7 @@ def test_short_c3d_copy_is_the_real_file_cut(data_dir, tmp_path):
 
 
 @pytest.mark.parametrize("kinds, seed", [(("c3d",), 11), (("trc",), 12), (("mot",), 13),
-                                         (("osim", "markerset"), 14)])
+                                         (("osim", "markerset"), 14), (("tsv", "csv", "stoq"), 15)])
 def test_fuzz_readers_end_with_result_or_library_error(data_dir, tmp_path, kinds, seed):
     pytest.importorskip("ezc3d")
     tally = _fuzz(data_dir, tmp_path, kinds, seed)
