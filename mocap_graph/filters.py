@@ -430,13 +430,16 @@ def run_filter(model: KinematicModel, Y, priors: Priors, *, mode: int = 3, ekf: 
     cfg = config or FilterConfig()
     Y = check_measurements(model, Y)
     pr = check_priors(model, priors)
+    if model.n_known:  # known entries: prior conditioned on them, zero variance (model.py)
+        pr = Priors(pr.x0, model.condition_on_known(pr.S0), model.condition_on_known(pr.R), pr.V)
     active = model.active_mask(mode)
     a_idx = np.flatnonzero(active)
     i_idx = np.flatnonzero(~active)
     coupled = bool(np.any(pr.S0[np.ix_(a_idx, i_idx)] != 0) or np.any(pr.R[np.ix_(a_idx, i_idx)] != 0)
                    or np.any(pr.S0[np.ix_(i_idx, a_idx)] != 0) or np.any(pr.R[np.ix_(i_idx, a_idx)] != 0))
-    if coupled or i_idx.size == 0:
-        block, zero_cols = np.arange(model.nX), i_idx
+    if coupled or i_idx.size == 0:  # known entries stay out of the algebra (zero prior variance)
+        block = np.flatnonzero(~model.known)
+        zero_cols = np.flatnonzero(~active[block])
     else:
         block, zero_cols = a_idx, np.zeros(0, np.int64)
     block = np.ascontiguousarray(block, dtype=np.int64)
@@ -461,16 +464,18 @@ def run_filter(model: KinematicModel, Y, priors: Priors, *, mode: int = 3, ekf: 
             gate, gate_median, int(cfg.max_gated))
     if block.size == model.nX:
         return FilterOutput(X, Err_b, Res, Pred, Cost, S_b, Iters, Obs, Gated)
-    # reassemble the full covariance: the inactive block grew by R each frame, no cross terms
+    # reassemble the full covariance: the entries outside the block grew by R each frame (known
+    # entries: 0), no cross terms
     T = Y.shape[0]
+    out_idx = np.setdiff1d(np.arange(model.nX), block)
     S = pr.S0 + T * pr.R
-    S[np.ix_(a_idx, i_idx)] = 0.0
-    S[np.ix_(i_idx, a_idx)] = 0.0
-    S[np.ix_(a_idx, a_idx)] = S_b
+    S[np.ix_(block, out_idx)] = 0.0
+    S[np.ix_(out_idx, block)] = 0.0
+    S[np.ix_(block, block)] = S_b
     Err = np.empty((T, model.nX))
-    Err[:, a_idx] = Err_b
+    Err[:, block] = Err_b
     frames = np.arange(1, T + 1)[:, None]
-    Err[:, i_idx] = np.sqrt(np.maximum(np.diag(pr.S0)[i_idx] + frames * np.diag(pr.R)[i_idx], 0.0))
+    Err[:, out_idx] = np.sqrt(np.maximum(np.diag(pr.S0)[out_idx] + frames * np.diag(pr.R)[out_idx], 0.0))
     return FilterOutput(X, Err, Res, Pred, Cost, S, Iters, Obs, Gated)
 
 

@@ -166,6 +166,18 @@ class KinematicModel:
     residual_names: tuple[str, ...] = field(repr=False)
     residual_sensor: np.ndarray = field(repr=False)  #: (nR,) sensor index of each residual row
     residual_spatial: np.ndarray = field(repr=False)  #: (nR,) 1 position row, 2 angular row
+    #: (nX,) bool: entries that are known (fixed at ``priors.x0``, never estimated); all False
+    #: unless set with :meth:`with_known`
+    known: np.ndarray = field(default=None, repr=False)  # type: ignore[arg-type]
+
+    def __post_init__(self) -> None:
+        n = int(np.asarray(self.state_type).size)
+        known = np.zeros(n, bool) if self.known is None else np.asarray(self.known, dtype=bool).ravel()
+        if known.shape != (n,):
+            raise ModelError(f"known must be an (nX,) = ({n},) bool mask, got shape {known.shape}")
+        known = np.ascontiguousarray(known.copy())
+        known.setflags(write=False)
+        object.__setattr__(self, "known", known)
 
     # ------------------------------------------------------------------ sizes
     @property
@@ -212,11 +224,99 @@ class KinematicModel:
         return np.flatnonzero(self.state_type == Category.CONSTANT)
 
     def active_mask(self, mode: int) -> np.ndarray:
-        """(nX,) bool: entries whose category bit is set in ``mode`` (1, 2 or 3)."""
+        """(nX,) bool: entries whose category bit is set in ``mode`` (1, 2 or 3) and that are not
+        :attr:`known`. Every estimator fixes the inactive entries at ``priors.x0``."""
         mode = int(mode)
         if mode not in (1, 2, 3):
             raise ModelError(f"mode must be 1 (time-varying), 2 (constant) or 3 (both), got {mode}")
-        return (self.state_type & mode) != 0
+        return ((self.state_type & mode) != 0) & ~self.known
+
+    # ---------------------------------------------------------------- known parameters
+    @property
+    def n_known(self) -> int:
+        """Number of known state entries."""
+        return int(np.count_nonzero(self.known))
+
+    @property
+    def known_names(self) -> tuple[str, ...]:
+        """Names of the known state entries, in state order."""
+        return tuple(self.state_names[i] for i in np.flatnonzero(self.known))
+
+    @property
+    def free_time_varying_indices(self) -> np.ndarray:
+        """0-based indices of the time-varying entries that are not known, in state order."""
+        return np.flatnonzero((self.state_type == Category.TIME_VARYING) & ~self.known)
+
+    @property
+    def free_constant_indices(self) -> np.ndarray:
+        """0-based indices of the constant entries that are not known, in state order."""
+        return np.flatnonzero((self.state_type == Category.CONSTANT) & ~self.known)
+
+    def with_known(self, names_or_indices: Iterable[str | int] | str | int) -> KinematicModel:
+        """The same model with exactly these state entries known (previous marks replaced).
+
+        Each item is a state entry's name (``"elbow.length.x"``), a segment's name (all of its
+        joint's entries, e.g. a marker's three offsets) or a 0-based state index. A known entry
+        is fixed at ``priors.x0`` in every estimator (:meth:`active_mask` excludes it), its
+        standard error is exactly 0, and the observability tests leave it out. A known
+        time-varying entry is a locked joint. ``with_known([])`` (or :meth:`unknown`) clears.
+        """
+        import dataclasses
+
+        if isinstance(names_or_indices, (str, int, np.integer)):
+            items: list = [names_or_indices]
+        else:
+            items = list(names_or_indices)
+        mask = np.zeros(self.nX, bool)
+        for item in items:
+            if isinstance(item, (bool, np.bool_)):
+                raise ModelError(f"known: expected a state name, segment name or 0-based index, got {item!r}")
+            if isinstance(item, (int, np.integer)):
+                i = int(item)
+                if not 0 <= i < self.nX:
+                    raise ModelError(f"known: state index {i} is out of range 0..{self.nX - 1} (nX = {self.nX})")
+                mask[i] = True
+            elif isinstance(item, str):
+                if item in self.state_names:
+                    mask[self.state_names.index(item)] = True
+                elif item in self.names:
+                    k = self.names.index(item)
+                    if self.x_size[k] == 0:
+                        raise ModelError(f"known: segment {item!r} has no state entries (it is the root)")
+                    mask[self.x_start[k]:self.x_start[k] + self.x_size[k]] = True
+                else:
+                    raise ModelError(f"known: no state entry or segment named {item!r}; state entries "
+                                     f"are e.g. {', '.join(self.state_names[:4])}")
+            else:
+                raise ModelError(f"known: expected a state name, segment name or 0-based index, got {item!r}")
+        return dataclasses.replace(self, known=mask)
+
+    def unknown(self) -> KinematicModel:
+        """The same model with no known entries."""
+        return self.with_known([])
+
+    def condition_on_known(self, C) -> np.ndarray:
+        """A covariance (nX, nX) given that the known entries sit exactly at their mean.
+
+        With ``K`` the known and ``U`` the other entries: ``C_UU - C_UK C_KK⁺ C_KU`` on ``U``
+        (the Gaussian conditional; the mean is unchanged since the known entries are at their
+        mean), zero rows and columns on ``K``. The estimators apply it to ``S0`` and to ``R``
+        (the first state and each Brownian increment are independent Gaussians, each conditioned
+        on its known part being exact), so a known entry never moves and has zero variance.
+        Returns a copy; with no known entries, ``C`` unchanged.
+        """
+        C = np.array(C, dtype=float)
+        k = np.flatnonzero(self.known)
+        if k.size == 0:
+            return C
+        u = np.flatnonzero(~self.known)
+        C_uk = C[np.ix_(u, k)]
+        if np.any(C_uk != 0):
+            C_uu = C[np.ix_(u, u)] - C_uk @ np.linalg.pinv(C[np.ix_(k, k)], hermitian=True) @ C_uk.T
+            C[np.ix_(u, u)] = 0.5 * (C_uu + C_uu.T)
+        C[k, :] = 0.0
+        C[:, k] = 0.0
+        return C
 
     def state_index(self, name: str) -> int:
         """0-based index of the state entry called ``name``."""
@@ -253,8 +353,9 @@ class KinematicModel:
         return m
 
     def __repr__(self) -> str:
+        known = f", {self.n_known} known" if self.n_known else ""
         return (f"KinematicModel({self.n_segments} segments, nX={self.nX} "
-                f"(nP={self.nP}, nW={self.nW}), {self.n_sensors} sensors, nY={self.nY}, nR={self.nR})")
+                f"(nP={self.nP}, nW={self.nW}{known}), {self.n_sensors} sensors, nY={self.nY}, nR={self.nR})")
 
     def describe(self) -> str:
         """A table of segments: name, parent, joint, axis, category, sensor, state entries."""

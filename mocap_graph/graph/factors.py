@@ -168,11 +168,13 @@ class GraphProblem:
         if not Ys:
             raise DataShapeError("no trials given")
         pr = check_priors(model, priors)
+        if model.n_known:  # known entries: prior conditioned on them, zero variance (model.py)
+            pr = Priors(pr.x0, model.condition_on_known(pr.S0), model.condition_on_known(pr.R), pr.V)
         active = model.active_mask(mode)
         tv = model.state_type == Category.TIME_VARYING
         p_idx = np.flatnonzero(active & tv)
         w_idx = np.flatnonzero(active & ~tv)
-        inact = np.flatnonzero(~active)
+        inact = np.flatnonzero(~active & ~model.known)  # known ones are already conditioned on
         names = model.state_names
         C = pr.S0 + pr.R
         A = np.concatenate([p_idx, w_idx])

@@ -457,7 +457,7 @@ def _compensation(model, Jp, Jw, v, tol):
     if rms.max() <= tol * scale:
         return (), (), False
     sgn = np.where(np.mean(dp, axis=0) < 0, -1.0, 1.0)
-    names = tuple(model.state_names[i] for i in model.time_varying_indices)
+    names = tuple(model.state_names[i] for i in model.free_time_varying_indices)
     nm, ld = _named(model, sgn * rms, names, tol * max(1.0, rms.max()))
     const = bool(np.all(np.abs(dp - dp.mean(axis=0)) <= 1e-6 * max(1.0, rms.max())))
     return nm, ld, const
@@ -502,7 +502,8 @@ def observability(model: KinematicModel, *, parms=None, seed: int | None = None,
     sets = np.stack([sample_configurations(model, n, rng, w, cfg) for _ in range(cfg.n_parameter_sets)])
     J = noise_free_jacobians(model, sets.reshape(-1, model.nX)).reshape(
         cfg.n_parameter_sets, n, model.nR, model.nX)
-    tv, cs = model.time_varying_indices, model.constant_indices
+    # known entries are not estimated: their columns are left out (never a null direction)
+    tv, cs = model.free_time_varying_indices, model.free_constant_indices
     Jp, Jw = J[..., tv], J[..., cs]
     names_p = tuple(model.state_names[i] for i in tv)
     names_w = tuple(model.state_names[i] for i in cs)

@@ -163,6 +163,15 @@ def _as_spd(name: str, A, n: int) -> np.ndarray:
     return 0.5 * (A + A.T)
 
 
+def _condition_keep(C: np.ndarray, keep: np.ndarray) -> np.ndarray:
+    """``C_kk - C_kd C_dd⁺ C_dk`` (kept ``k``, dropped ``d``): the covariance of the kept entries
+    given the dropped ones at their mean (the sub-block when they are uncorrelated)."""
+    k, d = np.flatnonzero(keep), np.flatnonzero(~keep)
+    C_kd = C[np.ix_(k, d)]
+    out = C[np.ix_(k, k)] - C_kd @ np.linalg.pinv(C[np.ix_(d, d)], hermitian=True) @ C_kd.T
+    return 0.5 * (out + out.T)
+
+
 def constants_prior_covariance(model: KinematicModel, priors: Priors) -> np.ndarray:
     """The constants' prior covariance (nW, nW): ``(S0 + R)`` on the constant entries (as the
     factor graph's prior on ``W``)."""
@@ -184,6 +193,10 @@ def identifiability(model: KinematicModel, prior_covariance, *, posterior_covari
     of the prior std. ``loading_tol``: loadings below this are not named in the weakest
     directions. ``null_tol``: eigenvalues below this fraction of the largest are the data's null
     space, whose basis is canonicalised (see :func:`canonical_basis`).
+
+    Known constants (:meth:`KinematicModel.with_known`) are left out of the report: the
+    covariances are conditioned on them (``Σ_UU - Σ_UK Σ_KK⁺ Σ_KU``), the information is its
+    sub-block, so every array of the report is over the other constants only.
     """
     nW = model.nW
     if isinstance(prior_covariance, Priors):
@@ -197,6 +210,14 @@ def identifiability(model: KinematicModel, prior_covariance, *, posterior_covari
         raise OptionError("give exactly one of posterior_covariance and information")
     if not (0 < unidentified_ratio <= 1):
         raise OptionError(f"unidentified_ratio must be in (0, 1], got {unidentified_ratio}")
+    post = (_as_spd("information", information, nW) if information is not None
+            else _as_spd("posterior_covariance", posterior_covariance, nW))
+    if model.n_known:  # known constants are not estimated: condition on them, drop them
+        keep = ~model.known[model.constant_indices]
+        S0 = _condition_keep(S0, keep)
+        # information form: conditioning is the sub-block
+        post = post[np.ix_(keep, keep)] if information is not None else _condition_keep(post, keep)
+        nW = int(keep.sum())
     try:
         L = np.linalg.cholesky(S0)
     except np.linalg.LinAlgError:
@@ -204,10 +225,10 @@ def identifiability(model: KinematicModel, prior_covariance, *, posterior_covari
                              "(a constant with zero prior std is not estimated; drop it)") from None
     prior_info = np.linalg.inv(S0)
     if information is not None:
-        Lam = _as_spd("information", information, nW)
+        Lam = post
         Sig = np.linalg.inv(Lam)
     else:
-        Sig = _as_spd("posterior_covariance", posterior_covariance, nW)
+        Sig = post
         Lam = np.linalg.inv(Sig)
     Sig = 0.5 * (Sig + Sig.T)
     data_info = 0.5 * ((Lam - prior_info) + (Lam - prior_info).T)
@@ -232,7 +253,7 @@ def identifiability(model: KinematicModel, prior_covariance, *, posterior_covari
     sign = largest_loading_sign(V)
     V *= sign[None, :]
     U *= sign[None, :]
-    names = tuple(model.state_names[i] for i in model.constant_indices)
+    names = tuple(model.state_names[i] for i in model.free_constant_indices)
     weakest = []
     for j in range(min(n_weakest, nW)):
         v = V[:, j]
@@ -272,7 +293,9 @@ def frames_information(model: KinematicModel, X, V, *, observed=None,
     if obs.shape != (T, model.nR):
         raise DataShapeError(f"observed must be ({T}, {model.nR}), got shape {obs.shape}")
     J = noise_free_jacobians(model, X)
-    tv, cs = model.time_varying_indices, model.constant_indices
+    # a known (locked) time-varying entry absorbs nothing; known constants' rows are dropped by
+    # identifiability()
+    tv, cs = model.free_time_varying_indices, model.constant_indices
     info = np.zeros((model.nW, model.nW))
     # group frames by their set of observed rows: one whitening per pattern
     patterns, inverse = np.unique(obs, axis=0, return_inverse=True)
