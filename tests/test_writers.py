@@ -243,3 +243,42 @@ def test_read_markers_unknown_extension_and_options(tmp_path):
     assert read_markers(q).labels == d.labels
     with pytest.raises(OptionError, match="units"):
         read_markers(q, units="m")
+
+
+# ------------------------------------------------------------------------------ real files
+def _vec3_table(opensim, path):
+    tab = opensim.TimeSeriesTableVec3(str(path))
+    m = tab.getMatrix()
+    P = np.array([[[m.getElt(i, j)[k] for k in range(3)] for j in range(tab.getNumColumns())]
+                  for i in range(tab.getNumRows())])
+    return tab, P
+
+
+def test_real_trc_rewritten_reads_as_opensim_reads_the_original(tmp_path, data_dir):
+    opensim = pytest.importorskip("opensim")
+    src = data_dir / "opensim_gait2354" / "subject01_walk1.trc"
+    d = read_trc(src)
+    ours = write_trc(tmp_path / "walk.trc", d)
+    tab0, P0 = _vec3_table(opensim, src)
+    tab1, P1 = _vec3_table(opensim, ours)
+    assert tuple(tab1.getColumnLabels()) == tuple(tab0.getColumnLabels()) == d.labels
+    np.testing.assert_array_equal(np.asarray(tab1.getIndependentColumn()), np.asarray(tab0.getIndependentColumn()))
+    assert tab1.getTableMetaDataAsString("Units") == tab0.getTableMetaDataAsString("Units") == "mm"
+    # OpenSim keeps a (0, 0, 0) "not seen" marker as zeros, we read and write it as a gap (NaN);
+    # this trial has none (the synthetic test above covers gaps), so `seen` is all True here
+    seen = ~np.all(P0 == 0.0, axis=2)
+    np.testing.assert_array_equal(P1[seen], P0[seen])
+    assert np.isnan(P1[~seen]).all()
+    np.testing.assert_array_equal(read_trc(ours).Y, d.Y)
+
+
+def test_real_mot_rewritten_reads_as_opensim_reads_the_original(tmp_path, data_dir):
+    opensim = pytest.importorskip("opensim")
+    src = data_dir / "opensim_gait2354" / "subject01_walk1_ik.mot"
+    c = read_mot(src)
+    ours = write_mot(tmp_path / "ik.mot", c.time, c.names, c.values, in_degrees=c.in_degrees)
+    t0, t1 = opensim.TimeSeriesTable(str(src)), opensim.TimeSeriesTable(str(ours))
+    assert tuple(t1.getColumnLabels()) == tuple(t0.getColumnLabels()) == c.names
+    np.testing.assert_array_equal(t1.getMatrix().to_numpy(), t0.getMatrix().to_numpy())
+    np.testing.assert_array_equal(np.asarray(t1.getIndependentColumn()), np.asarray(t0.getIndependentColumn()))
+    assert t1.getTableMetaDataAsString("inDegrees") == t0.getTableMetaDataAsString("inDegrees") == "yes"
