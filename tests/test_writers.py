@@ -76,7 +76,8 @@ def test_sto_defaults(tmp_path):
 @pytest.mark.parametrize("bad, exc, words", [
     (dict(columns=["a", "b"]), DataShapeError, "3 columns but 2 column names"),
     (dict(columns=["a", "a", "b"]), OptionError, "given twice"),
-    (dict(columns=["a", "b\tc", "d"]), OptionError, "separator"),
+    (dict(columns=["a", "b\tc", "d"]), OptionError, "would split"),
+    (dict(columns=["a", "b\u2028c", "d"]), OptionError, "would split"),
     (dict(columns=["time", "b", "c"]), OptionError, "'time'"),
     (dict(columns=["a", "", "c"]), OptionError, "columns[1]"),
     (dict(time=np.arange(6.0)), DataShapeError, "6 samples but values have 7 rows"),
@@ -131,7 +132,7 @@ def test_trc_rejects_bad_input(tmp_path):
     cases = [
         (MarkerData(d.labels, d.Y[:, :-1], d.rate, d.units, d.time), DataShapeError, "9 column names"),
         (MarkerData(("a", "a", "b"), d.Y, d.rate, d.units, d.time), OptionError, "given twice"),
-        (MarkerData(("a", "b\tc", "d"), d.Y, d.rate, d.units, d.time), OptionError, "separator"),
+        (MarkerData(("a", "b\tc", "d"), d.Y, d.rate, d.units, d.time), OptionError, "would split"),
         (MarkerData(("a", " b", "d"), d.Y, d.rate, d.units, d.time), OptionError, "leading or trailing blanks"),
         (MarkerData(d.labels, d.Y, 0.0, d.units, d.time), OptionError, "data.rate"),
         (MarkerData(d.labels, d.Y, d.rate, "milli metres", d.time), OptionError, "data.units"),
@@ -282,3 +283,40 @@ def test_real_mot_rewritten_reads_as_opensim_reads_the_original(tmp_path, data_d
     np.testing.assert_array_equal(t1.getMatrix().to_numpy(), t0.getMatrix().to_numpy())
     np.testing.assert_array_equal(np.asarray(t1.getIndependentColumn()), np.asarray(t0.getIndependentColumn()))
     assert t1.getTableMetaDataAsString("inDegrees") == t0.getTableMetaDataAsString("inDegrees") == "yes"
+
+
+# ------------------------------------------------------------------------------ properties
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+_finite_or_nan = st.one_of(st.floats(allow_nan=False, allow_infinity=False), st.just(float("nan")))
+_name = st.text(st.characters(blacklist_categories=("Cs",)), min_size=1, max_size=8)
+
+
+@settings(max_examples=40, deadline=None)
+@given(data=st.data())
+def test_property_mot_and_csv_round_trip_bit_exact(tmp_path_factory, data):
+    """Any finite or NaN values and any names the writers accept come back bit for bit."""
+    T = data.draw(st.integers(1, 4))
+    C = data.draw(st.integers(1, 3))
+    v = np.array(data.draw(st.lists(_finite_or_nan, min_size=T * C, max_size=T * C))).reshape(T, C)
+    t = np.cumsum(np.array(data.draw(st.lists(st.floats(1e-6, 1e3), min_size=T, max_size=T)))) - 5.0
+    names = data.draw(st.lists(_name, min_size=C, max_size=C, unique=True))
+    d = tmp_path_factory.mktemp("p")
+    try:
+        p = write_mot(d / "a.mot", t, names, v, in_degrees=False)
+    except OptionError:  # names the format cannot hold: blanks at the ends, separators, 'time'
+        assert any(n != n.strip() or "\t" in n or len(f"a{n}b".splitlines()) > 1 or n.lower() == "time"
+                   for n in names)
+        return
+    c = read_mot(p)
+    assert c.names == tuple(names)
+    np.testing.assert_array_equal(c.time, t)
+    np.testing.assert_array_equal(c.values, v)
+    assert np.array_equal(np.signbit(c.values), np.signbit(v))  # -0.0 stays -0.0
+    q = write_csv(d / "a.csv", [f"m{j}_{a}" for j in range(C) for a in "XYZ"], np.repeat(v, 3, axis=1), time=t,
+                  units={f"m{j}_{a}": "m" for j in range(C) for a in "XYZ"})
+    r = read_markers(q, rate=1.0 if T == 1 else None)  # one row: no rate from the times
+    exp = np.repeat(v, 3, axis=1).reshape(T, C, 3)
+    exp[np.all(exp == 0.0, axis=2)] = np.nan  # the "not seen" rule of every marker reader
+    np.testing.assert_array_equal(r.Y, exp.reshape(T, 3 * C))

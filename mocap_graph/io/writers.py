@@ -65,9 +65,11 @@ def _check_names(names: Sequence[str], what: str, *, forbid: str = "\t\r\n") -> 
             raise OptionError(f"{what}[{i}] must be a non-empty string, got {n!r}")
         if n != n.strip():
             raise OptionError(f"{what}[{i}] {n!r} has leading or trailing blanks")
-        bad = [c for c in forbid if c in n]
+        # a tab separates fields; a line end (any that str.splitlines knows: \v, \f, \x1c..., \u2028)
+        # would split the row when read back
+        bad = [c for c in n if c in forbid or len(f"a{c}b".splitlines()) > 1]
         if bad:
-            raise OptionError(f"{what}[{i}] {n!r} contains {bad[0]!r}, which the file format uses as a separator")
+            raise OptionError(f"{what}[{i}] {n!r} contains {bad[0]!r}, which would split a field or a line when read back")
         if n in seen:
             raise OptionError(f"{what}: {n!r} is given twice (positions {seen[n]} and {i})")
         seen[n] = i
@@ -126,7 +128,7 @@ def _write_storage(path: str | Path, time: Any, columns: Sequence[str], values: 
     v = _check_values(values, len(cols))
     t = _check_time(time, v.shape[0])
     title = name if name else default_name
-    if "\n" in title or "\r" in title or "=" in title or title.strip().lower() == "endheader":
+    if len(f"{title}x".splitlines()) > 1 or "=" in title or title.strip().lower() == "endheader":
         raise OptionError(f"name must be one line without '=' and not 'endheader', got {title!r}")
     lines = [title, "version=1", f"nRows={t.shape[0]}", f"nColumns={len(cols) + 1}",
              f"inDegrees={'yes' if in_degrees else 'no'}", "endheader", "\t".join(("time",) + cols)]
