@@ -215,6 +215,11 @@ def test_csv_semicolon_quoted_and_ms_time(tmp_path):
     assert d.labels == ("R ASIS",) and d.units == "mm" and d.rate == pytest.approx(100.0)
     np.testing.assert_allclose(d.time, [0.0, 0.01, 0.02], rtol=0, atol=1e-15)
     np.testing.assert_array_equal(d.Y, [[1.5, 2, 3], [np.nan] * 3, [4, 5, 6]])
+    q = tmp_path / "sec.csv"
+    q.write_text("Time (sec),A_X,A_Y,A_Z\n0,1,2,3\n0.5,1,2,3\n")
+    assert read_csv_markers(q, units="m").rate == 2.0
+    q.write_text("Time (min),A_X,A_Y,A_Z\n0,1,2,3\n0.5,1,2,3\n")
+    _raises_at(q, 1, "time unit must be one of", fn=read_csv_markers, units="m")
 
 
 def test_csv_broken_copies(tmp_path):

@@ -12,8 +12,9 @@ Layout: one header row of names, then one row per frame::
   marker column that states one must state the same. When no name states it, ``units=`` must
   be given (an :class:`~mocap_graph.errors.OptionError` asks for it); a ``units=`` that
   contradicts the names is an error too.
-- **Time**: an optional ``time`` column (``time``, ``Time [s]``, ``time (ms)``; seconds unless
-  it says ``ms``) and an optional ``frame`` column (``frame``, ``Frame#``). The rate is
+- **Time**: an optional ``time`` column (``time``, ``Time [s]``, ``time (sec)``, ``time (ms)``:
+  seconds unless it says ``ms``/``msec``) and an optional ``frame`` column (``frame``,
+  ``Frame#``). The rate is
   ``(T - 1) / (t[-1] - t[0])`` from the time column, or ``rate=``; with both, ``rate=`` wins and
   a disagreement over 1 % is a :class:`~mocap_graph.errors.MocapGraphWarning`. Without a time
   column the time is ``(frame - first frame) / rate`` or ``arange(T) / rate``.
@@ -48,6 +49,7 @@ LENGTH_UNITS = ("m", "cm", "mm")
 _UNIT = re.compile(r"^(?P<name>.*?)\s*[\[(]\s*(?P<unit>[^\[\]()]*?)\s*[\])]$")
 _AXIS = re.compile(r"^(?P<label>.+?)(?:[_.:]|\s+)(?P<axis>[XYZxyz])$")
 _TIME = ("time", "t")
+_TIME_UNITS = {"s": 1.0, "sec": 1.0, "secs": 1.0, "seconds": 1.0, "ms": 0.001, "msec": 0.001}
 _FRAME = ("frame", "frame#", "frames", "frame number", "frame_number")
 
 
@@ -96,9 +98,11 @@ def read_csv_markers(path: str | Path, *, units: str | None = None, rate: float 
         if low in _TIME:
             if time_col is not None:
                 raise FileFormatError(path, hl + 1, f"{where}: a second time column (the first is column {time_col + 1})")
-            if unit is not None and unit not in ("s", "ms"):
-                raise FileFormatError(path, hl + 1, f"{where}: time unit must be s or ms, got {unit!r}")
-            time_col, time_scale = j, 0.001 if unit == "ms" else 1.0
+            scale = _TIME_UNITS.get((unit or "s").lower())
+            if scale is None:
+                raise FileFormatError(path, hl + 1, f"{where}: time unit must be one of {sorted(_TIME_UNITS)}, "
+                                      f"got {unit!r}")
+            time_col, time_scale = j, scale
             continue
         if low in _FRAME:
             if frame_col is not None:
