@@ -33,8 +33,8 @@ def read_markers(path: str | Path, *, markers: Sequence[str] | None = None, unit
     ``markers``: keep these labels in this order (:meth:`MarkerData.select`; a
     :class:`~mocap_graph.errors.DataShapeError` lists the labels the file lacks).
     ``units`` / ``rate``: for a CSV whose names do not state the unit or that has no time
-    column (see :func:`~mocap_graph.io.read_csv_markers`); for a TSV, ``units`` overrides the
-    mm default only when the file does not state a unit. The other formats state both, so
+    column (see :func:`~mocap_graph.io.read_csv_markers`); for a TSV, ``units`` replaces QTM's
+    mm (the file does not state it) and ``rate`` is refused. TRC and C3D state both, so
     giving either for them is an :class:`~mocap_graph.errors.OptionError`.
     """
     path = Path(path)
