@@ -216,9 +216,24 @@ def test_npz_round_trip(tmp_path):
 
 
 # ------------------------------------------------------------------------------ atomicity
-def test_failed_write_leaves_old_file(tmp_path, monkeypatch):
+def _writers():
     t, v = _table()
-    p = write_mot(tmp_path / "a.mot", t, ["a", "b", "c"], v, in_degrees=False)
+    return {
+        "a.mot": lambda p, k: write_mot(p, t, ["a", "b", "c"], v + k, in_degrees=False),
+        "a.sto": lambda p, k: write_sto(p, t, ["a", "b", "c"], v + k),
+        "a.trc": lambda p, k: write_trc(p, _markers(seed=k + 1)),
+        "a.csv": lambda p, k: write_csv(p, ["a", "b", "c"], v + k, time=t),
+        "a.json": lambda p, k: write_json(p, {"k": k}),
+        "a.npz": lambda p, k: write_npz(p, v=v + k),
+    }
+
+
+@pytest.mark.parametrize("name", list(_writers()))
+def test_failed_write_leaves_old_file(tmp_path, monkeypatch, name):
+    """Every writer goes through the atomic rename: if it fails, the old file is intact and no
+    temporary file is left."""
+    write = _writers()[name]
+    p = write(tmp_path / name, 0)
     before = p.read_bytes()
 
     def boom(*a, **k):
@@ -226,9 +241,12 @@ def test_failed_write_leaves_old_file(tmp_path, monkeypatch):
 
     monkeypatch.setattr(os, "replace", boom)
     with pytest.raises(OSError, match="disk full"):
-        write_mot(p, t, ["a", "b", "c"], v + 1.0, in_degrees=False)
+        write(p, 1)
     assert p.read_bytes() == before
-    assert os.listdir(tmp_path) == ["a.mot"]  # the temporary file is gone
+    assert os.listdir(tmp_path) == [name]  # the temporary file is gone
+    monkeypatch.undo()
+    write(p, 1)
+    assert p.read_bytes() != before  # the second content differs: the failure was the rename
 
 
 # ------------------------------------------------------------------------------ dispatcher
