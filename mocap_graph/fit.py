@@ -523,7 +523,7 @@ def fit(model: Any, trials: Any, *, static: Any = None, mapping: Any = None, met
     names, :class:`~mocap_graph.errors.DataShapeError` when a moving segment has no marker in
     the data, and the readers' errors (naming the file and line).
     """
-    from .graph import SmootherConfig, smooth_trials
+    from .graph import SmootherConfig
     from .initial_pose import initial_state
     from .mapping import match_markers, read_mapping, reconcile_units, rotate_markers, up_rotation
 
@@ -585,6 +585,20 @@ def fit(model: Any, trials: Any, *, static: Any = None, mapping: Any = None, met
     const = m0.state_type == Category.CONSTANT
     if estimate == "markers":
         known = const & ~kinds["marker_offset"]
+        # the root body's markers define where the skeleton is: estimating their offsets with
+        # the root's pose leaves a rotation of the root about its joints free (gait2354: the
+        # pelvis tilts about the hip axis while both hips and the lumbar joint compensate), and
+        # any misfit elsewhere drives the fit along it (measured: 50 deg of pelvis tilt)
+        from .initial_pose import marker_segments, root_body
+
+        body, _, own = root_body(m0)
+        msegs = marker_segments(m0)
+        for j in own:
+            k = int(msegs[j])
+            known[int(m0.x_start[k]):int(m0.x_start[k] + m0.x_size[k])] = True
+        if own.size:
+            notes.append(f"offsets of the root body's markers kept at the model's values: "
+                         f"{', '.join(lm.marker_names[j] for j in own)}")
     elif estimate == "none":
         known = const.copy()
     else:
@@ -629,16 +643,27 @@ def fit(model: Any, trials: Any, *, static: Any = None, mapping: Any = None, met
     iterations = 0
     converged = True
     if method in ("filter", "both"):
-        say("Gauss-Newton filter ...")
+        say("Gauss-Newton filter, trial after trial ...")
         filt = _filter_trials(mk, Ys, pr, mode, initial_state, wlist)
     if method in ("smoother", "both"):
+        # the smoother's start: the Gauss-Newton filter on each trial from its own initial pose
+        # with the constants held at the model's values (mode 1). A filter that also
+        # calibrates drifts along the directions the data leave free (a body's marker offsets
+        # against its joint angles), and the smoother would stop in that flat valley.
+        say("starting trajectories: Gauss-Newton filter per trial, constants at the model's values ...")
+        start = _filter_trials(mk, Ys, pr, 1, initial_state, [])
+        from .graph.factors import GraphProblem
+        from .graph.smoother import solve_problem
+
         cfg = config or SmootherConfig(warn=False)
         if progress is not None and cfg.callback is None:
             cfg = replace(cfg, callback=lambda rec: say(f"  iteration {rec.iteration}: objective {rec.objective:.6g}"))
         say(f"batch smoother on {len(Ys)} trial(s), {sum(Y.shape[0] for Y in Ys)} frames ...")
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always", MocapGraphWarning)
-            sm = smooth_trials(mk, Ys, pr, mode=mode, config=cfg)
+            problem = GraphProblem.create(mk, Ys, pr, mode=mode, robust=cfg.robust, rotations=cfg.rotations)
+            sm = solve_problem(problem, cfg, [np.ascontiguousarray(e.X) for e in start],
+                               w_init=problem.x0[problem.w_idx])
         wlist += list(sm.warnings) + [str(w.message) for w in caught if str(w.message) not in sm.warnings]
         iterations, converged = sm.iterations, bool(sm.converged)
         ests = list(sm.estimates)

@@ -177,8 +177,33 @@ def fit_root(model: KinematicModel, x0, Y) -> RootFit:
     assert best is not None
     x = x0.copy()
     x[entries] = best.x
+    x = _canonical_hinges(model, x, hinges, msegs[obs])
     rms = float(np.sqrt(2 * best.cost / max(best.fun.size, 1)))
     return RootFit(x, frame, obs, rms, R, t)
+
+
+def _canonical_hinges(model: KinematicModel, x: np.ndarray, hinges: list, segs: np.ndarray) -> np.ndarray:
+    """The same root pose with its hinge angles in (-180°, 180°] and, for three hinges, the
+    middle one in [-90°, 90°]: ``(a, b, c)`` and ``(a + π, π - b, c + π)`` give the same
+    orientation for three consecutive distinct axes; the alternative is taken only if the
+    markers ``segs`` do not move (checked with the forward kinematics)."""
+    def wrap(v: float) -> float:
+        return float((v + np.pi) % (2 * np.pi) - np.pi)
+
+    p0 = _marker_points(model, x, segs)
+    y = x.copy()
+    for i in hinges:
+        y[i] = wrap(y[i])
+    if np.max(np.abs(_marker_points(model, y, segs) - p0)) > 1e-9 * max(1.0, float(np.abs(p0).max())):
+        return x
+    if len(hinges) == 3 and abs(y[hinges[1]]) > np.pi / 2:
+        z = y.copy()
+        z[hinges[0]] = wrap(z[hinges[0]] + np.pi)
+        z[hinges[1]] = wrap(np.pi - z[hinges[1]])
+        z[hinges[2]] = wrap(z[hinges[2]] + np.pi)
+        if np.max(np.abs(_marker_points(model, z, segs) - p0)) <= 1e-9 * max(1.0, float(np.abs(p0).max())):
+            return z
+    return y
 
 
 def _segment_of(model: KinematicModel, i: int) -> int:
