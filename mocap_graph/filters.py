@@ -38,6 +38,7 @@ microseconds instead of milliseconds of Python (README, "Performance").
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numba import njit
@@ -118,9 +119,10 @@ def _quad(a, M):
 
 
 @njit(cache=True)
-def _filter_kernel(Y, x0, S0, Rn, V, block, zero_cols, parent, joint, axis, x_start, x_end,
+def _filter_kernel(Y, t0, t1, Rn, V, block, zero_cols, parent, joint, axis, x_start, x_end,
                    col_of, col_end, sens_seg, sens_type, y_start, r_start, ekf, max_iter, rel_tol,
-                   min_step, step_factor, rot_b, gate, gate_median, max_gated):
+                   min_step, step_factor, rot_b, gate, gate_median, max_gated, x_state, S_state,
+                   gated_run, recent, n_recent, X, Err, Res, Pred, Cost, Iters, Obs, Gated):
     """The per-frame loop. The algebra (prior, Hessian, inverses) lives on the state entries
     ``block`` (nb,); every other entry keeps its value from ``x0`` (see :func:`run_filter`).
     ``zero_cols`` lists positions within ``block`` of inactive entries whose Jacobian columns are
@@ -130,27 +132,22 @@ def _filter_kernel(Y, x0, S0, Rn, V, block, zero_cols, parent, joint, axis, x_st
     ``rot_b``: positions within ``block`` of manifold rotation triplets (empty: the original's
     additive algebra, unchanged).
 
-    Returns X (T, nX), Err (T, nb) of the block, residuals, predictions, costs, S (nb, nb) of the
-    last frame, iterations, observed rows.
+    Runs frames ``t0 .. t1-1`` (chunks: see :func:`_run_kernel`) and writes them into the outputs
+    X (T, nX), Err (T, nb) of the block, Res (T, nR), Pred (T, nY), Cost (T,), Iters (T,),
+    Obs (T, nR), Gated (T, n_sensors). What one frame hands to the next is carried in
+    ``x_state`` (nX,: the previous frame's state, ``x0`` before the first), ``S_state``
+    (nb, nb: its covariance, ``S0`` of the block before the first) and the gate's memory
+    ``gated_run``, ``recent``, ``n_recent``, all updated in place, so running the frames in
+    chunks gives bit for bit the numbers of one call. (V⁻¹ of the observed rows, cached while
+    the observed set stays the same, is recomputed at a chunk's first frame: the same inversion
+    of the same matrix.)
     """
-    T, nY = Y.shape
-    nX = x0.size
+    nY = Y.shape[1]
     nR = V.shape[0]
     n = parent.size
     nb = block.size
     nrot = rot_b.size
-    X = np.empty((T, nX))
-    Err = np.empty((T, nb))
-    Res = np.empty((T, nR))
-    Pred = np.empty((T, nY))
-    Cost = np.empty(T)
-    Iters = np.zeros(T, dtype=np.int64)
-    Obs = np.zeros((T, nR), dtype=np.bool_)
     n_sens = r_start.size
-    Gated = np.zeros((T, n_sens), dtype=np.bool_)
-    gated_run = np.zeros(n_sens, dtype=np.int64)
-    recent = np.zeros((n_sens, _GATE_WINDOW))  # last normalised innovations d² of each sensor
-    n_recent = np.zeros(n_sens, dtype=np.int64)
     gating = False
     for si in range(n_sens):
         if np.isfinite(gate[si]):
@@ -165,15 +162,15 @@ def _filter_kernel(Y, x0, S0, Rn, V, block, zero_cols, parent, joint, axis, x_st
     pred = np.empty(nY)
     J = np.zeros((nR, nb))
     Rb = np.ascontiguousarray(Rn[block][:, block])
-    x_prev = x0.copy()
-    S_prev = np.ascontiguousarray(S0[block][:, block])
+    x_prev = x_state.copy()
+    S_prev = S_state.copy()
     S = S_prev.copy()
     # V⁻¹ of the observed rows is recomputed only when the observed set changes (with complete
     # data: once per trial instead of an nR x nR inversion per frame)
     obs_prev = np.zeros(nR, dtype=np.bool_)
     Vinv = np.zeros((0, 0))
     have_vinv = False
-    for t in range(T):
+    for t in range(t0, t1):
         y = Y[t]
         P = S_prev + Rb
         Pinv = np.linalg.inv(P)
@@ -290,7 +287,8 @@ def _filter_kernel(Y, x0, S0, Rn, V, block, zero_cols, parent, joint, axis, x_st
         Cost[t] = c
         x_prev = x
         S_prev = S
-    return X, Err, Res, Pred, Cost, S, Iters, Obs, Gated
+    x_state[:] = x_prev
+    S_state[:, :] = S_prev
 
 
 #: Frames of recent innovations per sensor whose median scales the gate (see _gate_sensors).
@@ -407,6 +405,122 @@ def _observed_block(J, idx, zero_cols):
     return out
 
 
+#: Seconds of compiled work between two returns to Python: the filter loop runs in chunks of
+#: frames sized to about this much time, so Ctrl-C stops it within a fraction of a second.
+CHUNK_SECONDS = 0.1
+#: Frames of the first chunk (then sized by the time the previous chunk took).
+_FIRST_CHUNK = 8
+_MAX_CHUNK = 20000
+
+
+class _DeferredInterrupt:
+    """Ctrl-C while compiled code runs, delivered between chunks.
+
+    A SIGINT that Python's own handler turns into ``KeyboardInterrupt`` while a numba function
+    holds the interpreter can surface inside the compiled call (``SystemError: CPUDispatcher
+    ... returned a result with an exception set``) or be lost. Inside this context the Python
+    handler of SIGINT only records the signal; :meth:`check` (called between chunks) and the
+    exit put the previous handler back and raise the signal again, so the caller's handler
+    (normally ``KeyboardInterrupt``) runs in plain Python. Outside the main thread (where
+    handlers cannot be set) or when SIGINT is ignored or left to the OS, nothing changes.
+
+    ``immediate=True`` (around numba's compiler, which is Python code): the previous handler
+    runs at once, as without this context, but a ``KeyboardInterrupt`` it raises that gets
+    swallowed (the compiler's LLVM callbacks print "Exception ignored" and go on) is raised
+    again on leaving the context, so Ctrl-C is never lost."""
+
+    def __init__(self, immediate: bool = False) -> None:
+        self.pending = False
+        self.immediate = immediate
+        self._old: Any = None
+        self._active = False
+
+    def _install(self) -> None:
+        import signal
+        import threading
+
+        if threading.current_thread() is not threading.main_thread():
+            return
+        old = signal.getsignal(signal.SIGINT)
+        if not callable(old):  # SIG_IGN, SIG_DFL or set outside Python: nothing to defer
+            return
+        self._old = old
+        signal.signal(signal.SIGINT, self._handler)
+        self._active = True
+
+    def _handler(self, signum, frame) -> None:
+        self.pending = True
+        if self.immediate and self._old is not None:
+            self._old(signum, frame)  # KeyboardInterrupt, normally (then pending stays set)
+            self.pending = False  # a handler that returned: delivered
+
+    def _restore(self) -> None:
+        import signal
+
+        if self._active:
+            signal.signal(signal.SIGINT, self._old)
+            self._active = False
+
+    def check(self) -> None:
+        """Deliver a recorded SIGINT to the previous handler (raises ``KeyboardInterrupt``)."""
+        if self.pending:
+            import signal
+
+            self.pending = False
+            self._restore()
+            signal.raise_signal(signal.SIGINT)
+            self._install()  # a handler that did not raise: keep deferring
+
+    def __enter__(self) -> _DeferredInterrupt:
+        self._install()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._restore()
+        if exc[0] is None:
+            self.check()
+
+
+def _run_kernel(Y, x0, S0, block, args):
+    """:func:`_filter_kernel` over all frames of ``Y``, in chunks of frames that each take about
+    :data:`CHUNK_SECONDS`, returning to Python in between (where Ctrl-C is raised,
+    :class:`_DeferredInterrupt`). The frame-to-frame state is carried by the kernel's in-place
+    arrays, so the result is bit for bit that of a single call (``tests/test_interrupts.py``).
+    Returns X, Err (of the block), Res, Pred, Cost, S (of the block, last frame), Iters, Obs,
+    Gated."""
+    import time
+
+    T, nY = Y.shape
+    nb = block.size
+    V, r_start = args[1], args[14]
+    nR, n_sens = V.shape[0], r_start.size
+    x_state = np.array(x0, dtype=float, copy=True)
+    S_state = np.ascontiguousarray(S0[np.ix_(block, block)])
+    gated_run = np.zeros(n_sens, dtype=np.int64)
+    recent = np.zeros((n_sens, _GATE_WINDOW))  # last normalised innovations d² of each sensor
+    n_recent = np.zeros(n_sens, dtype=np.int64)
+    out = (np.empty((T, x_state.size)), np.empty((T, nb)), np.empty((T, nR)), np.empty((T, nY)),
+           np.empty(T), np.zeros(T, dtype=np.int64), np.zeros((T, nR), dtype=np.bool_),
+           np.zeros((T, n_sens), dtype=np.bool_))
+    state = (x_state, S_state, gated_run, recent, n_recent)
+    # compile (or load from the cache) with Ctrl-C raised at once in numba's compiler (Python
+    # code); a zero-frame call changes nothing
+    with _DeferredInterrupt(immediate=True):
+        _filter_kernel(Y, 0, 0, *args, *state, *out)
+    t, n = 0, _FIRST_CHUNK
+    with _DeferredInterrupt() as interrupt:
+        while t < T:
+            t1 = min(T, t + n)
+            tic = time.perf_counter()
+            _filter_kernel(Y, t, t1, *args, *state, *out)
+            elapsed = time.perf_counter() - tic
+            interrupt.check()
+            n = int(min(_MAX_CHUNK, max(1, (t1 - t) * CHUNK_SECONDS / max(elapsed, 1e-6))))
+            t = t1
+    X, Err, Res, Pred, Cost, Iters, Obs, Gated = out
+    return X, Err, Res, Pred, Cost, S_state, Iters, Obs, Gated
+
+
 def run_filter(model: KinematicModel, Y, priors: Priors, *, mode: int = 3, ekf: bool = False,
                config: FilterConfig | None = None) -> FilterOutput:
     """Run the Gauss-Newton filter (``ekf=False``) or the EKF on measurements ``Y`` (T, nY).
@@ -457,11 +571,12 @@ def run_filter(model: KinematicModel, Y, priors: Priors, *, mode: int = 3, ekf: 
         gate[:] = chi2.isf(cfg.gate, rows)
         gate_median[:] = chi2.ppf(0.5, rows)
     with single_threaded_blas():
-        X, Err_b, Res, Pred, Cost, S_b, Iters, Obs, Gated = _filter_kernel(
-            Y, pr.x0, pr.S0, pr.R, pr.V, block, zero_cols, k.parent, k.joint, k.axis, k.x_start,
-            k.x_end, col_of, col_end, k.sensor_segments, k.sensor_type, k.y_start, k.r_start, bool(ekf),
-            int(cfg.max_iter), float(cfg.rel_tol), float(cfg.min_step), float(cfg.step_factor), rot_b,
-            gate, gate_median, int(cfg.max_gated))
+        X, Err_b, Res, Pred, Cost, S_b, Iters, Obs, Gated = _run_kernel(
+            Y, pr.x0, pr.S0, block,
+            (pr.R, pr.V, block, zero_cols, k.parent, k.joint, k.axis, k.x_start, k.x_end, col_of,
+             col_end, k.sensor_segments, k.sensor_type, k.y_start, k.r_start, bool(ekf),
+             int(cfg.max_iter), float(cfg.rel_tol), float(cfg.min_step), float(cfg.step_factor),
+             rot_b, gate, gate_median, int(cfg.max_gated)))
     if block.size == model.nX:
         return FilterOutput(X, Err_b, Res, Pred, Cost, S_b, Iters, Obs, Gated)
     # reassemble the full covariance: the entries outside the block grew by R each frame (known
