@@ -111,6 +111,9 @@ def test_with_known_by_name_segment_index_and_clear():
     assert set(a.known_names) == expect and a.n_known == 5
     assert not a.known.flags.writeable
     assert "5 known" in repr(a)
+    rows = {ln.split()[1]: ln for ln in a.describe().splitlines()[1:]}
+    assert rows["elbow"].endswith("known") and rows["upper_imu"].endswith("known")
+    assert "known" not in rows["forearm"]
     # the layout is the same model
     assert a.state_names == m.state_names
     np.testing.assert_array_equal(a.to_segment_matrix(), m.to_segment_matrix())
@@ -314,3 +317,26 @@ def test_recording_identifiability_smoother_with_known(hand, hand_recording):
     keep = [j for j in range(hand.nW) if j not in kn]
     assert len(rep.names) == 44
     np.testing.assert_allclose(rep.posterior_std, np.sqrt(np.diag(res.W_covariance))[keep], rtol=1e-9)
+
+
+def test_known_entries_in_the_filters_full_matrix_path(arm_known):
+    """Mode 1 with a prior coupling an estimated entry to a constant that mode 1 leaves out:
+    the filters then run the original's full-matrix algebra (inactive columns zeroed); the known
+    entries stay out of it, fixed with zero standard error, and the rest equals the
+    conditioned-prior reference."""
+    m0, m, sim, pr, known = arm_known
+    S0 = pr.S0.copy()
+    a, c = m.state_index("upper_arm.angle"), m.state_index("upper_marker.length.x")
+    S0[a, c] = S0[c, a] = 0.3 * np.sqrt(S0[a, a] * S0[c, c])
+    pr1 = Priors(pr.x0, S0, pr.R, pr.V)
+    ref_pr = _conditioned_reference_priors(m, pr1, known, 1e-10)
+    free = np.flatnonzero(~m.known)
+    got, ref = _filters(m, sim.Y, pr1, mode=1), _filters(m0, sim.Y, ref_pr, mode=1)
+    for name in got:
+        g, r = got[name], ref[name]
+        np.testing.assert_array_equal(g.X[:, known], np.broadcast_to(pr.x0[known], (g.n_frames, 2)))
+        assert np.all(g.Err[:, known] == 0.0) and np.all(g.S_last[known] == 0.0)
+        # the coupled constant moves through the cross-covariance, as in the original
+        assert np.ptp(g.X[:, c]) > 0
+        np.testing.assert_allclose(g.X[:, free], r.X[:, free], atol=1e-5 * np.abs(r.X).max())
+        np.testing.assert_allclose(g.Err[:, free], r.Err[:, free], rtol=1e-4, atol=1e-8)

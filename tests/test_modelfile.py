@@ -347,3 +347,21 @@ def test_the_documented_example_file_loads(tmp_path):
     np.testing.assert_array_equal(back.model.known, mf.model.known)
     np.testing.assert_array_equal(back.x0, mf.x0)
     assert model_file_text(mf.model, units="m").count("[[body]]") == mf.model.n_segments - 1
+
+
+def test_known_entries_of_a_file_stay_fixed_in_an_estimator(tmp_path):
+    """End to end: a file stating `known = true` on the upper-arm length gives a model whose
+    filter keeps that length at the file's value with zero standard error."""
+    import mocap_graph as mg
+
+    arm, sim, pr = mg.simulate_three_link(80, seed=2)
+    p = write_model_file(arm.model.with_known(["elbow"]), tmp_path / "arm.toml", x0=pr.x0)
+    text = p.read_text(encoding="utf-8")
+    block = text[text.index('name = "elbow"'):].split("[[body]]")[0]
+    assert "known = true" in block
+    mf = load_model_file(p)
+    k = mf.model.state_index("elbow.length.x")
+    assert mf.model.known_names == ("elbow.length.x",)
+    est = mg.gauss_newton_filter(mf.model, sim.Y, mg.Priors(mf.x0, pr.S0, pr.R, pr.V),
+                                 config=mg.FilterConfig(warn=False))
+    assert np.all(est.X[:, k] == pr.x0[k]) and np.all(est.Err[:, k] == 0.0)
