@@ -432,11 +432,17 @@ def _write_calibration_csv(path: Path, res: FitResult, unit: list[str]) -> Path:
 
 
 # ------------------------------------------------------------------------------ fit
+def _model_known(model: KinematicModel) -> np.ndarray:
+    """(nX,) the entries the model already marks as known (a model file's ``known``)."""
+    k = getattr(model, "known", None)
+    return np.zeros(model.nX, bool) if k is None else np.asarray(k, bool).copy()
+
+
 def _known_model(model: KinematicModel, known: np.ndarray) -> tuple[KinematicModel, bool]:
-    """``model`` with the entries of mask ``known`` fixed, if the model supports known entries
-    (``with_known``); returns (model, supported)."""
+    """``model`` with the entries of mask ``known`` fixed (added to those it already has), if
+    the model supports known entries (``with_known``); returns (model, supported)."""
     if hasattr(model, "with_known"):
-        return model.with_known([int(i) for i in np.flatnonzero(known)]), True
+        return model.with_known([int(i) for i in np.flatnonzero(known | _model_known(model))]), True
     return model, False
 
 
@@ -551,6 +557,9 @@ def fit(model: Any, trials: Any, *, static: Any = None, mapping: Any = None, met
     raw = []
     for it, is_static in items:
         d, name = _read_trial(it)
+        if isinstance(it, MarkerData):  # no file name: static1, trial1, trial2 ...
+            kind = "static" if is_static else "trial"
+            name = f"{kind}{sum(1 for _, _, s in raw if s == is_static) + 1}"
         if d.n_frames == 0:
             raise DataShapeError(f"{name}: no frames")
         raw.append((d, name, is_static))
@@ -604,13 +613,14 @@ def fit(model: Any, trials: Any, *, static: Any = None, mapping: Any = None, met
     else:
         known = np.zeros(m0.nX, bool)
     mode = 1 if estimate == "none" else 3
+    known |= _model_known(m0)  # what a model file marks as known stays known
     mk, supported = m0, True
     if unmoved.any():
         known = known | unmoved
         notes.append(f"moving no marker of the model, kept at their default: "
                      f"{', '.join(m0.state_names[i] for i in np.flatnonzero(unmoved))}")
-    if known.any() and (estimate == "markers" or unmoved.any()):
-        mk, supported = _known_model(m0, known if mode == 3 else unmoved)
+    if known.any():
+        mk, supported = _known_model(m0, known if mode == 3 else (unmoved | _model_known(m0)))
     if priors is None:
         pr = physical_priors(m0, dt, units=lm.units, x0=x_base)
         if lm.prior_std is not None:

@@ -84,7 +84,8 @@ def read_mapping(path: str | Path) -> dict[str, str]:
 
     def put(model_name: str, label: str, lineno: int) -> None:
         if not model_name or not label:
-            raise FileFormatError(p, lineno, "expected 'model_name' and 'data_label', one of them is empty")
+            raise FileFormatError(p, lineno, "expected 'model_name' and 'data_label', one of them is empty "
+                                             "(a nested YAML mapping is not supported)")
         if model_name in out:
             raise FileFormatError(p, lineno, f"model marker {model_name!r} is mapped twice "
                                              f"(first on line {line_of[model_name]})")

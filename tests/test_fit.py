@@ -1,0 +1,222 @@
+"""``mocap_graph.fit``: one subject from a lab's files, on short pieces of OpenSim's gait trials
+(units, up axis, names, what is estimated, outputs read back by OpenSim)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from mocap_graph.errors import DataShapeError, OptionError
+from mocap_graph.fit import fit, load_model
+from mocap_graph.io import MarkerData, read_mot, read_trc
+from mocap_graph.io.writers import write_trc
+from mocap_graph.priors import constant_kinds
+
+WALK_FRAMES = 45
+STATIC_FRAMES = 20
+
+
+@pytest.fixture(scope="module")
+def gait(data_dir):
+    d = data_dir / "opensim_gait2354"
+    lm = load_model(d / "subject01_simbody.osim")
+    walk = read_trc(d / "subject01_walk1.trc")
+    static = read_trc(d / "subject01_static.trc")
+
+    def cut(m: MarkerData, n: int) -> MarkerData:
+        return MarkerData(m.labels, m.Y[:n].copy(), m.rate, m.units, m.time[:n].copy())
+
+    return lm, cut(walk, WALK_FRAMES), cut(static, STATIC_FRAMES)
+
+
+@pytest.fixture(scope="module")
+def default_fit(gait):
+    lm, walk, static = gait
+    return fit(lm, [walk], static=[static])
+
+
+def _coords(res, k=-1):
+    names, vals, se, rot = res.coordinates(k)
+    return dict(zip(names, vals.T)), dict(zip(names, se.T))
+
+
+# ------------------------------------------------------------------------------ what is estimated
+def test_default_estimates_marker_offsets_only_on_both_trials(gait, default_fit):
+    lm, walk, static = gait
+    r = default_fit
+    m = lm.model
+    ci = m.constant_indices
+    kinds = constant_kinds(m)
+    root_markers = {"R.ASIS", "L.ASIS", "V.Sacral"}
+    expect = np.array([bool(kinds["marker_offset"][i]) and m.state_names[i].split(".offset")[0] not in root_markers
+                       for i in ci])
+    np.testing.assert_array_equal(r.estimated, expect)
+    assert expect.sum() == 3 * (len(lm.marker_names) - 3)
+    # known constants are exactly the model's; estimated ones moved, with a standard error
+    # between 0 and the prior's 20 mm
+    np.testing.assert_array_equal(r.W[~r.estimated], lm.x0[ci][~r.estimated])
+    assert np.all(r.W_stderr[~r.estimated] == 0)
+    moved = np.abs(r.W[r.estimated] - lm.x0[ci][r.estimated])
+    assert np.median(moved) > 1e-5
+    se = r.W_stderr[r.estimated]
+    assert np.all(se > 0) and np.all(se < 0.020)
+    # one calibration for both trials: static first, both estimates carry the same constants
+    assert [t.static for t in r.trials] == [True, False]
+    assert [t.data.n_frames for t in r.trials] == [STATIC_FRAMES, WALK_FRAMES]
+    for t in r.trials:
+        np.testing.assert_allclose(t.estimate.X[:, ci], np.tile(r.W, (t.data.n_frames, 1)), atol=1e-12)
+
+
+def test_default_fit_residuals_and_notes(default_fit):
+    r = default_fit
+    rms = r.rms_per_marker_mm()
+    fin = np.array([v for v in rms.values() if np.isfinite(v)])
+    assert np.median(fin) < 10.0  # mm: the markers are fitted to within the noise model
+    notes = " ".join(r.notes)
+    assert "units converted from mm to the model's m" in notes
+    assert "R.Knee.Lat" in notes and "not in the data" in notes  # absent from the walk trial
+    assert "R.Bicep" in notes and "ignored" in notes  # labels without a model marker
+    s = r.summary()
+    for word in ("frames", "missing", "iterations", "residual RMS (mm)", "least-identified", "outliers"):
+        assert word in s
+
+
+def test_estimate_none_keeps_every_constant(gait):
+    lm, walk, _ = gait
+    r = fit(lm, walk, estimate="none")
+    ci = lm.model.constant_indices
+    assert not r.estimated.any()
+    np.testing.assert_array_equal(r.W, lm.x0[ci])
+    np.testing.assert_array_equal(r.trials[0].estimate.X[:, ci], np.tile(lm.x0[ci], (WALK_FRAMES, 1)))
+
+
+def test_bad_options_are_refused_before_any_work(gait):
+    lm, walk, _ = gait
+    with pytest.raises(OptionError, match="estimate"):
+        fit(lm, walk, estimate="bones")
+    with pytest.raises(OptionError, match="method"):
+        fit(lm, walk, method="magic")
+    with pytest.raises(OptionError, match="up axis"):
+        fit(lm, walk, up_axis="q")
+
+
+# ------------------------------------------------------------------------------ units and axes
+def _transformed(m: MarkerData, R=np.eye(3), scale=1.0, units=None) -> MarkerData:
+    P = m.positions() @ np.asarray(R).T * scale
+    return MarkerData(m.labels, P.reshape(m.n_frames, -1), m.rate, units or m.units, m.time)
+
+
+@pytest.fixture(scope="module")
+def walk_fit(gait):
+    lm, walk, _ = gait
+    return fit(lm, walk)
+
+
+def test_z_up_trial_fits_without_options(gait, walk_fit, tmp_path):
+    lm, walk, _ = gait
+    to_z_up = np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]])  # y (up) -> z, z -> -y
+    p = write_trc(tmp_path / "walk_zup.trc", _transformed(walk, to_z_up))
+    r = fit(lm, p)
+    assert any("up axis z" in n and "rotated onto the model's y" in n for n in r.notes), r.notes
+    a, _ = _coords(r)
+    b, _ = _coords(walk_fit)
+    for n in ("hip_flexion_r", "knee_angle_l", "ankle_angle_r", "pelvis_tx"):
+        np.testing.assert_allclose(a[n], b[n], atol=1e-6)
+
+
+def test_metre_trial_needs_no_conversion_and_gives_the_same_answer(gait, walk_fit, tmp_path):
+    lm, walk, _ = gait
+    p = write_trc(tmp_path / "walk_m.trc", _transformed(walk, scale=1e-3, units="m"))
+    r = fit(lm, p)
+    assert not any("units converted" in n for n in r.notes)
+    a, _ = _coords(r)
+    b, _ = _coords(walk_fit)
+    for n in ("hip_flexion_l", "knee_angle_r"):
+        np.testing.assert_allclose(a[n], b[n], atol=1e-6)
+
+
+def test_a_trial_whose_header_states_the_wrong_unit_is_refused(gait, tmp_path):
+    lm, walk, _ = gait
+    p = write_trc(tmp_path / "walk_says_m.trc", _transformed(walk, units="m"))  # mm values, "m" header
+    with pytest.raises(OptionError, match="looks wrong"):
+        fit(lm, p)
+
+
+# ------------------------------------------------------------------------------ names
+def test_mapping_file_renames_lab_labels(gait, walk_fit, tmp_path):
+    lm, walk, _ = gait
+    lab = MarkerData(tuple(f"LAB{i:02d}" for i in range(walk.n_markers)), walk.Y, walk.rate, walk.units, walk.time)
+    mp = tmp_path / "names.csv"
+    mp.write_text("model_name,data_label\n" + "".join(
+        f"{name},LAB{i:02d}\n" for i, name in enumerate(walk.labels) if name in lm.marker_names), encoding="utf-8")
+    r = fit(lm, lab, mapping=mp)
+    a, _ = _coords(r)
+    b, _ = _coords(walk_fit)
+    np.testing.assert_allclose(a["knee_angle_r"], b["knee_angle_r"], atol=1e-6)
+    assert any("ignored" in n and "LAB" in n for n in r.notes)  # the unmapped arm markers
+
+
+def test_a_segment_without_any_seen_marker_is_an_error(gait):
+    lm, walk, _ = gait
+    foot = [lab for lab in walk.labels if lab.startswith("R.") and any(k in lab for k in ("Heel", "Midfoot", "Toe"))]
+    keep = [lab for lab in walk.labels if lab not in foot]
+    with pytest.raises(DataShapeError) as e:
+        fit(lm, walk.select(keep))
+    assert "calcn_r" in str(e.value) and "R.Heel" in str(e.value)
+
+
+# ------------------------------------------------------------------------------ methods
+def test_filter_and_both(gait, walk_fit):
+    lm, walk, _ = gait
+    rf = fit(lm, walk, method="filter")
+    assert rf.smoother is None and len(rf.filter_estimates) == 1
+    a, _ = _coords(rf)
+    b, _ = _coords(walk_fit)
+    # the filter sees only the past, the smoother everything: close, not equal
+    d = np.abs(a["knee_angle_r"] - b["knee_angle_r"])
+    assert 0 < np.median(d) < 5.0
+    rb = fit(lm, walk, method="both")
+    assert rb.comparison is not None and "knee_angle_r" in rb.comparison and "SE filter" in rb.comparison
+
+
+# ------------------------------------------------------------------------------ outputs
+def test_write_outputs_read_back_by_us_and_by_opensim(default_fit, tmp_path):
+    osim = pytest.importorskip("opensim")
+    r = default_fit
+    paths = r.write(tmp_path / "out")
+    names = {p.name for p in paths}
+    assert [t.name for t in r.trials] == ["static1", "trial1"]
+    for stem in ("static1", "trial1"):
+        assert {f"{stem}.mot", f"{stem}_stderr.sto", f"{stem}_stderr.csv", f"{stem}_markers.trc"} <= names
+    assert {"calibration.csv", "calibration.json", "fit.npz"} <= names
+    coords, se = _coords(r)
+    out = tmp_path / "out"
+    # joint angles: OpenSim reads them, with the model's coordinate names and our values (deg)
+    table = osim.TimeSeriesTable(str(out / "trial1.mot"))
+    labels = list(table.getColumnLabels())
+    assert labels == list(coords)
+    assert table.getNumRows() == WALK_FRAMES
+    col = table.getDependentColumn("knee_angle_r").to_numpy()
+    np.testing.assert_allclose(col, coords["knee_angle_r"], rtol=0, atol=1e-9)
+    mot = read_mot(out / "trial1.mot")
+    assert mot.in_degrees
+    np.testing.assert_allclose(mot.column("pelvis_ty"), coords["pelvis_ty"], atol=1e-12)  # metres
+    sto = read_mot(out / "trial1_stderr.sto")
+    np.testing.assert_allclose(sto.column("hip_flexion_r"), se["hip_flexion_r"], atol=1e-12)
+    assert np.all(se["hip_flexion_r"] > 0)
+    # gap-filled markers: every model marker in every frame, also those the trial lacks
+    trc = read_trc(out / "trial1_markers.trc")
+    assert trc.labels == r.model.marker_names and not np.isnan(trc.Y).any()
+    np.testing.assert_allclose(trc.Y, r.trials[1].estimate.prediction, atol=1e-12)
+    # calibration: all constants, the estimated ones with their standard errors
+    cal = json.loads((out / "calibration.json").read_text(encoding="utf-8"))
+    assert len(cal["constants"]) == len(r.constants)
+    row = next(c for c in cal["constants"] if c["name"] == "Sternum.offset.x")
+    k = r.constants.index("Sternum.offset.x")
+    assert row["estimated"] and row["value"] == pytest.approx(r.W[k]) and row["stderr"] == pytest.approx(r.W_stderr[k])
+    assert cal["least_identified"] and cal["least_identified"][0]["direction"]
+    npz = np.load(out / "fit.npz")
+    np.testing.assert_array_equal(npz["trial1_X"], r.trials[1].estimate.X)
+    np.testing.assert_array_equal(npz["constants_value"], r.W)
