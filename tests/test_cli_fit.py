@@ -1,0 +1,164 @@
+"""``mocap-graph fit`` / ``compare`` / ``check MODEL`` through the INSTALLED console script (in a
+subprocess), the acceptance runs on the shared gait and upper-limb data, exit codes and the
+issue-12 CLI fixes (``hand --frames -995``, ``demo --out DIR``)."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mocap_graph.cli import main
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _script() -> str:
+    """The console script installed with the package (pyproject's [project.scripts])."""
+    cand = Path(sys.executable).parent / "mocap-graph"
+    found = str(cand) if cand.exists() else shutil.which("mocap-graph")
+    assert found, "the mocap-graph console script is not installed (pip install -e .)"
+    return found
+
+
+def _env() -> dict:
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]),
+               MPLBACKEND="Agg")
+    env.pop("MOCAP_GRAPH_DEBUG", None)
+    return env
+
+
+def _run(args, cwd, timeout=600) -> subprocess.CompletedProcess:
+    return subprocess.run([_script(), *map(str, args)], cwd=cwd, env=_env(), capture_output=True,
+                          text=True, timeout=timeout)
+
+
+# ------------------------------------------------------------------------------ acceptance
+def test_fit_gait_with_static_no_other_option(data_dir, tmp_path):
+    """The issue's first acceptance run: marker offsets calibrated on both trials together, a
+    .mot that OpenSim's TimeSeriesTable reads back."""
+    osim = pytest.importorskip("opensim")
+    g = data_dir / "opensim_gait2354"
+    p = _run(["fit", g / "subject01_simbody.osim", g / "subject01_walk1.trc",
+              "--static", g / "subject01_static.trc"], cwd=tmp_path)
+    assert p.returncode == 0, p.stderr
+    out = p.stdout
+    assert "subject01_static.trc (static): 300 frames" in out and "subject01_walk1.trc: 151 frames" in out
+    assert "units converted from mm to the model's m" in out
+    assert "marker residual RMS (mm)" in out and "converged" in out
+    assert "batch smoother on 2 trial(s), 451 frames" in p.stderr  # plain progress lines (no TTY)
+    mot = tmp_path / "fit_out" / "subject01_walk1.mot"
+    table = osim.TimeSeriesTable(str(mot))
+    assert table.getNumRows() == 151
+    labels = list(table.getColumnLabels())
+    for c in ("hip_flexion_r", "knee_angle_l", "ankle_angle_r", "pelvis_tx"):
+        assert c in labels
+    knee = table.getDependentColumn("knee_angle_r").to_numpy()
+    assert np.all(np.isfinite(knee)) and -120 < knee.min() < -40 and knee.max() < 15  # degrees: walking
+    import json
+
+    cal = json.loads((tmp_path / "fit_out" / "calibration.json").read_text(encoding="utf-8"))
+    est = [c for c in cal["constants"] if c["estimated"]]
+    assert est and all(".offset." in c["name"] for c in est)
+    assert any(c["name"].startswith("R.Knee.Lat") for c in est)  # seen only in the static trial
+
+
+def test_fit_upper_limb_c3d_lists_ignored_labels(data_dir, tmp_path):
+    u = data_dir / "upper_limb"
+    p = _run(["fit", u / "wu.osim", u / "markers_analogs.c3d", "--out", tmp_path / "arm"], cwd=tmp_path)
+    assert p.returncode == 0, p.stderr
+    line = next(ln for ln in p.stdout.splitlines() if "without a model marker, ignored" in ln)
+    box = ["boite:gauche_ext", "boite:gauche_int", "boite:droite_int", "boite:droite_ext",
+           "boite:avant_gauche", "boite:avant_droit", "boite:arriere_droit", "boite:arriere_gauche"]
+    for b in box:
+        assert b in line
+    assert (tmp_path / "arm" / "markers_analogs.mot").is_file()
+
+
+def test_compare_prints_filter_vs_smoother(data_dir, tmp_path):
+    from mocap_graph.io import read_trc
+    from mocap_graph.io.writers import write_trc
+    from mocap_graph.io import MarkerData
+
+    g = data_dir / "opensim_gait2354"
+    w = read_trc(g / "subject01_walk1.trc")
+    short = write_trc(tmp_path / "short.trc", MarkerData(w.labels, w.Y[:40], w.rate, w.units, w.time[:40]))
+    p = _run(["compare", g / "subject01_simbody.osim", short], cwd=tmp_path)
+    assert p.returncode == 0, p.stderr
+    assert "filter vs smoother" in p.stdout and "knee_angle_r" in p.stdout and "SE smooth" in p.stdout
+
+
+def test_check_accepts_a_model_file(tmp_path):
+    models = ROOT / "mocap_graph" / "models"
+    toml = sorted(models.glob("*.toml"))
+    assert toml, "the package ships example model files"
+    p = _run(["check", toml[0]], cwd=tmp_path)
+    assert p.returncode == 0, p.stderr
+    assert "KinematicModel(" in p.stdout
+
+
+def test_help_has_examples(tmp_path):
+    p = _run(["fit", "--help"], cwd=tmp_path)
+    assert p.returncode == 0
+    assert "examples:" in p.stdout and "--static" in p.stdout and "--estimate" in p.stdout
+
+
+# ------------------------------------------------------------------------------ bad input: exit 2
+def test_bad_input_is_one_error_line_and_exit_2(data_dir, tmp_path):
+    g = data_dir / "opensim_gait2354"
+    model, walk = g / "subject01_simbody.osim", g / "subject01_walk1.trc"
+    (tmp_path / "afile").write_text("x")
+    bad_map = tmp_path / "map.csv"
+    bad_map.write_text("NoSuchMarker,R.ASIS\n", encoding="utf-8")
+    cases = [
+        (["fit", model, tmp_path / "nope.trc"], "nope.trc"),
+        (["fit", model, tmp_path / "afile"], "afile"),
+        (["fit", tmp_path / "missing.osim", walk], "missing.osim"),
+        (["fit", model, walk, "--out", tmp_path / "afile"], "afile"),
+        (["fit", model, walk, "--map", bad_map], "NoSuchMarker"),
+    ]
+    for args, name in cases:
+        p = _run(args, cwd=tmp_path, timeout=300)
+        assert p.returncode == 2, (args, p.stderr)
+        lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
+        errors = [ln for ln in lines if ln.startswith("error:")]
+        assert len(errors) == 1 and name in errors[0], p.stderr
+        assert "Traceback" not in p.stderr
+
+
+def test_internal_error_is_exit_1_with_please_report(monkeypatch, capsys, tmp_path, data_dir):
+    import mocap_graph.fit as fitmod
+
+    def broken(*a, **k):
+        raise RuntimeError("boom")
+
+    monkeypatch.setattr(fitmod, "fit", broken)
+    monkeypatch.delenv("MOCAP_GRAPH_DEBUG", raising=False)
+    g = data_dir / "opensim_gait2354"
+    args = ["fit", str(g / "subject01_simbody.osim"), str(g / "subject01_walk1.trc"), "--out", str(tmp_path / "o")]
+    assert main(args) == 1
+    err = capsys.readouterr().err
+    assert "please report" in err and "boom" in err and "Traceback" not in err
+    monkeypatch.setenv("MOCAP_GRAPH_DEBUG", "1")
+    with pytest.raises(RuntimeError, match="boom"):
+        main(args)
+
+
+# ------------------------------------------------------------------------------ issue 12 bits
+def test_hand_negative_frames_is_an_error(capsys, tmp_path):
+    assert main(["hand", "--frames", "-995", "--out", str(tmp_path / "h.png")]) == 2
+    assert "--frames" in capsys.readouterr().err
+
+
+def test_demo_out_without_extension_prints_the_file_written(capsys, tmp_path):
+    pytest.importorskip("matplotlib")
+    out = tmp_path / "demo_plot"
+    assert main(["demo", "--frames", "12", "--out", str(out)]) == 0
+    printed = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("plot:")]
+    assert printed == [f"plot: {out.with_suffix('.png').resolve()}"]
+    assert out.with_suffix(".png").is_file() and not out.exists()
