@@ -340,3 +340,26 @@ def test_known_entries_in_the_filters_full_matrix_path(arm_known):
         assert np.ptp(g.X[:, c]) > 0
         np.testing.assert_allclose(g.X[:, free], r.X[:, free], atol=1e-5 * np.abs(r.X).max())
         np.testing.assert_allclose(g.Err[:, free], r.Err[:, free], rtol=1e-4, atol=1e-8)
+
+
+def test_design_ranking_leaves_known_constants_out(hand, hand_recording):
+    """rank_candidates on a model with seg17's offset known ranks by the other constants only,
+    and equals the ranking of the unknown model whose seg17 offset has a tiny prior (1e-10 mm²)."""
+    from mocap_graph.observability import Goniometer, filter_linearisation, rank_candidates
+
+    Y, pr = hand_recording
+    k = hand.with_known(["seg17"])
+    X, obs = filter_linearisation(hand, Y[:300], pr)
+    cands = [Goniometer("seg9", noise_std=0.01), Goniometer("seg16", noise_std=0.01)]
+    r = rank_candidates(k, cands, pr, X, observed=obs)
+    assert r.names == tuple(hand.state_names[i] for i in k.free_constant_indices)
+    assert all(s.posterior_std.shape == (hand.nW - 3,) for s in r.scores)
+    S0 = pr.S0.copy()
+    idx = np.flatnonzero(k.known)
+    S0[idx, idx] = 1e-10
+    ref = rank_candidates(hand, cands, Priors(pr.x0, S0, pr.R, pr.V), X, observed=obs)
+    keep = [ref.names.index(n) for n in r.names]
+    np.testing.assert_allclose(r.base_posterior_std, ref.base_posterior_std[keep], rtol=1e-6)
+    for a, b in zip(r.scores, ref.scores):
+        assert a.label == b.label
+        np.testing.assert_allclose(a.posterior_std, b.posterior_std[keep], rtol=1e-6)

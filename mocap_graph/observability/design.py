@@ -37,7 +37,7 @@ import numpy as np
 from ..errors import OptionError
 from ..model import Category, JointType, KinematicModel, SensorType
 from ..priors import Priors, check_priors
-from .identifiability import constants_prior_covariance, frames_information
+from .identifiability import _condition_keep, constants_prior_covariance, frames_information
 
 __all__ = [
     "CalibrationPosture",
@@ -189,8 +189,11 @@ class _Problem:
     prior_W: np.ndarray  # (nW, nW)
 
     def posterior_W(self) -> np.ndarray:
-        info = np.linalg.inv(self.prior_W) + frames_information(
-            self.model, self.X, self.V, observed=self.observed)
+        """Posterior covariance of the constants that are not known (the known ones are left
+        out: the prior conditioned on them, the data information's sub-block)."""
+        keep = ~self.model.known[self.model.constant_indices]
+        data = frames_information(self.model, self.X, self.V, observed=self.observed)
+        info = np.linalg.inv(_condition_keep(self.prior_W, keep)) + data[np.ix_(keep, keep)]
         return np.linalg.inv(info)
 
 
@@ -241,7 +244,8 @@ def _augment(base: _Problem, cand: Candidate) -> _Problem:
         new_rows_noise = [cand.noise_std] * len(cand.readings)
     else:
         raise OptionError(f"unknown candidate type {type(cand).__name__}")
-    m2 = KinematicModel.from_segment_matrix(mat, names)
+    # new entries (if any) are appended at the end of the layout and are not known
+    m2 = KinematicModel.from_segment_matrix(mat, names).with_known(np.flatnonzero(m.known).tolist())
     # states: new entries (if any) are appended at the end of the layout
     X2 = np.hstack([X, np.tile(np.asarray(new_x, float), (T, 1))]) if new_x else X
     # residual rows: old rows by name, new rows after
@@ -280,12 +284,12 @@ def rank_candidates(model: KinematicModel, candidates: Sequence[Candidate], prio
     base = _Problem(model, X, pr.V, obs, constants_prior_covariance(model, pr))
     S_base = base.posterior_W()
     std_base = np.sqrt(np.diag(S_base))
-    prior_std = np.sqrt(np.diag(base.prior_W))
-    names = tuple(model.state_names[i] for i in model.constant_indices)
+    prior_std = np.sqrt(np.diag(_condition_keep(base.prior_W, ~model.known[model.constant_indices])))
+    names = tuple(model.state_names[i] for i in model.free_constant_indices)  # known: left out
     _, logdet_base = np.linalg.slogdet(S_base)
     scores = []
     for c in candidates:
-        S = _augment(base, c).posterior_W()[: model.nW, : model.nW]
+        S = _augment(base, c).posterior_W()[: len(names), : len(names)]
         _, logdet = np.linalg.slogdet(S)
         std = np.sqrt(np.diag(S))
         red = 1.0 - std / std_base

@@ -167,6 +167,8 @@ def _condition_keep(C: np.ndarray, keep: np.ndarray) -> np.ndarray:
     """``C_kk - C_kd C_dd⁺ C_dk`` (kept ``k``, dropped ``d``): the covariance of the kept entries
     given the dropped ones at their mean (the sub-block when they are uncorrelated)."""
     k, d = np.flatnonzero(keep), np.flatnonzero(~keep)
+    if d.size == 0:
+        return C[np.ix_(k, k)]
     C_kd = C[np.ix_(k, d)]
     out = C[np.ix_(k, k)] - C_kd @ np.linalg.pinv(C[np.ix_(d, d)], hermitian=True) @ C_kd.T
     return 0.5 * (out + out.T)
