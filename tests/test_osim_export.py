@@ -116,10 +116,17 @@ def _coord(n, d, locked=False):
     return f'<Coordinate name="{n}"><default_value>{d}</default_value><locked>{str(locked).lower()}</locked></Coordinate>'
 
 
-def _small(path: Path) -> Path:
+def _small(path: Path, direct: bool = False) -> Path:
     """ground -(CustomJoint: x, y, z, then z and an oblique axis)- b1 -(PinJoint on a nested
     offset frame)- b2 -(WeldJoint)- b3 -(locked PinJoint)- b4; a marker on each body and one
-    on the ground."""
+    on the ground. ``direct``: the PinJoint j4 connects the bodies b3 and b4 themselves (no
+    offset frames)."""
+    j4 = (f"""<PinJoint name="j4"><socket_parent_frame>/bodyset/b3</socket_parent_frame>
+<socket_child_frame>/bodyset/b4</socket_child_frame><coordinates>{_coord('locked_pin', 0.7, locked=True)}</coordinates>
+</PinJoint>""" if direct else f"""<PinJoint name="j4"><socket_parent_frame>b3_p</socket_parent_frame><socket_child_frame>b4_c</socket_child_frame>
+<coordinates>{_coord('locked_pin', 0.7, locked=True)}</coordinates><frames>
+{_FRAME.format(n='b3_p', p='/bodyset/b3', t='0 -0.3 0', o='0.1 0 0')}
+{_FRAME.format(n='b4_c', p='/bodyset/b4', t='0 0.1 0', o='0 0 -0.2')}</frames></PinJoint>""")
     rot = (_AXIS.format(n="rotation1", c="rz", a="0 0 1", f=_LIN.format(k=1))
            + _AXIS.format(n="rotation2", c="robl", a="0.6 0.8 0", f=_LIN.format(k=-1))
            + _AXIS.format(n="rotation3", c="", a="1 0 0", f=_ZERO))
@@ -145,10 +152,7 @@ def _small(path: Path) -> Path:
 <WeldJoint name="j3"><socket_parent_frame>b2_w</socket_parent_frame><socket_child_frame>b3_w</socket_child_frame>
 <frames>{_FRAME.format(n='b2_w', p='/bodyset/b2', t='0.1 -0.2 0', o='0 0 0.4')}
 {_FRAME.format(n='b3_w', p='/bodyset/b3', t='0 0.05 0', o='0.2 0 0')}</frames></WeldJoint>
-<PinJoint name="j4"><socket_parent_frame>b3_p</socket_parent_frame><socket_child_frame>b4_c</socket_child_frame>
-<coordinates>{_coord('locked_pin', 0.7, locked=True)}</coordinates><frames>
-{_FRAME.format(n='b3_p', p='/bodyset/b3', t='0 -0.3 0', o='0.1 0 0')}
-{_FRAME.format(n='b4_c', p='/bodyset/b4', t='0 0.1 0', o='0 0 -0.2')}</frames></PinJoint>
+{j4}
 </objects></JointSet>
 <MarkerSet><objects>
 <Marker name="mg"><socket_parent_frame>/ground</socket_parent_frame><location>0.5 0 0.1</location></Marker>
@@ -191,6 +195,52 @@ def test_small_model_every_case_against_opensim(tmp_path):
     back = import_osim(tmp_path / "cal.osim")
     assert back.model.state_names == imp.model.state_names
     np.testing.assert_allclose(back.x0[imp.model.constant_indices], W, rtol=0, atol=1e-12)
+
+
+def test_new_offset_frames_where_a_joint_connects_bodies(tmp_path):
+    """Calibrated identity constants (imported with keep_identity_constants=True) of a joint
+    that connects two bodies directly: the writer adds a PhysicalOffsetFrame on each."""
+    tpl = _small(tmp_path / "direct.osim", direct=True)
+    imp = import_osim(tpl, keep_identity_constants=True)
+    j4 = [n for n in imp.model.state_names if ".j4." in n]
+    assert j4  # the identity constants of j4 are in the model
+    rng = np.random.default_rng(2)
+    W = _perturbed(imp, rng, skip=[n for n in imp.model.state_names if n not in j4])
+    out = export_osim(imp, tpl, tmp_path / "cal.osim", constants=W)
+    assert set(out.frames_moved) == {"j4/b3_offset", "j4/b4_offset"}
+    names, Q = _random_coordinates(imp, rng, 10)
+    X = imp.coordinates_to_state(names, Q, base=_state(imp, W))
+    ours = _ours(imp, X)
+    assert np.abs(ours - _theirs(tmp_path / "cal.osim", names, Q, imp.marker_names)).max() < 1e-9
+    assert np.abs(ours - _theirs(tpl, names, Q, imp.marker_names))[:, imp.marker_names.index("m4")].max() > 1e-2
+    back = import_osim(tmp_path / "cal.osim", keep_identity_constants=True)
+    assert back.model.state_names == imp.model.state_names
+    np.testing.assert_allclose(back.x0[imp.model.constant_indices], W, rtol=0, atol=1e-12)
+
+
+def test_upper_limb_prerelease_format_round_trip(data_dir, tmp_path):
+    """wu.osim (the 4.0 pre-release format: ``_connectee_name`` sockets, relative paths, joints
+    onto bodies themselves): every constant a PhysicalOffsetFrame or a marker can hold perturbed,
+    importing the written file gives them back. (OpenSim 4.6 does not load this template, so
+    this one is checked through our importer only.)"""
+    tpl = data_dir / "upper_limb" / "wu.osim"
+    imp = import_osim(tpl)
+    rng = np.random.default_rng(3)
+    mid = [n for n in imp.model.state_names if ".align" in n or ".fixed" in n]
+    with pytest.raises(ModelError, match="SCJ.*inside its SpatialTransform"):
+        export_osim(imp, tpl, tmp_path / "bad.osim", constants=_perturbed(imp, rng, 0.005, 0.05))
+    W = _perturbed(imp, rng, 0.005, 0.05, skip=mid)
+    out = export_osim(imp, tpl, tmp_path / "cal.osim", constants=W)
+    assert len(out.markers_moved) == len(imp.marker_names) and out.frames_moved
+    # SCJ connects to the clavicle body itself: its child frame is new
+    scj = ET.parse(tpl).getroot().find(".//CustomJoint[@name='SCJ']")
+    assert "clavicle_offset" not in [f.get("name") for f in scj.iter("PhysicalOffsetFrame")]
+    assert "SCJ/clavicle_offset" in out.frames_moved
+    back = import_osim(tmp_path / "cal.osim")
+    assert back.model.state_names == imp.model.state_names and back.marker_names == imp.marker_names
+    d = back.x0[imp.model.constant_indices] - W
+    assert np.abs(d).max() < 1e-12
+    assert np.abs(W - imp.x0[imp.model.constant_indices]).max() > 1e-3
 
 
 def test_unchanged_constants_write_the_template_back(tmp_path):

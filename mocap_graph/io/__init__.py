@@ -10,6 +10,8 @@
 - :func:`read_markers` picks the marker reader by extension (``.trc``, ``.c3d``, ``.tsv``, ``.csv``);
 - :func:`write_mot`, :func:`write_sto`, :func:`write_trc`, :func:`write_csv`, :func:`write_json`,
   :func:`write_npz` write results (:mod:`mocap_graph.io.writers`);
+- :func:`export_osim` writes a calibrated model back into its ``.osim`` template
+  (:mod:`mocap_graph.io.osim_export`);
 - :func:`write_biomod` writes a KinematicModel as a biorbd ``.bioMod`` text model (atomically,
   through :func:`mocap_graph.io._atomic.atomic_write`, as every writer should).
 
@@ -34,6 +36,8 @@ from .opensim import CoordinateMapping as CoordinateMapping
 from .opensim import OsimFormatError as OsimFormatError
 from .opensim import OsimImport as OsimImport
 from .opensim import import_osim as import_osim
+from .osim_export import OsimExport as OsimExport
+from .osim_export import export_osim as export_osim
 from .sto import OrientationData as OrientationData
 from .sto import read_sto_quaternions as read_sto_quaternions
 from .trc import FileFormatError as FileFormatError
@@ -56,6 +60,8 @@ __all__ = [
            "OsimFormatError",
            "OrientationData",
            "OsimImport",
+           "OsimExport",
+           "export_osim",
            "import_osim",
            "read_c3d",
            "read_csv_markers",

@@ -147,13 +147,19 @@ def _import_template(imp: OsimImport, template: Path, marker_set: Path | None, w
         if not set(imp.marker_names) <= own:
             marker_set = _marker_set_beside(template)
     # the tree first (a marker-less import), so a wrong template is named by its tree
-    bare = import_osim(template, length_unit=imp.length_unit, markers=[])
     n_tree = imp.model.n_segments - len(imp.marker_names)
+    keep = False
+    bare = import_osim(template, length_unit=imp.length_unit, markers=[])
+    if list(imp.model.names[:n_tree]) != list(bare.model.names):
+        # imported with keep_identity_constants=True?
+        kept = import_osim(template, length_unit=imp.length_unit, markers=[], keep_identity_constants=True)
+        if list(imp.model.names[:n_tree]) == list(kept.model.names):
+            bare, keep = kept, True
     _same_names(imp.model.names[:n_tree], bare.model.names, "segments", template, what, imp)
     _same_names(imp.model.state_names[:bare.model.nX], bare.model.state_names, "state entries", template, what, imp)
     try:
         tm = import_osim(template, length_unit=imp.length_unit, markers=list(imp.marker_names),
-                         marker_set=marker_set)
+                         marker_set=marker_set, keep_identity_constants=keep)
     except ModelError as exc:
         raise ModelError(f"export_osim: template {template} is not {what} ({imp.source}): {exc}") from None
     a, b = imp.model, tm.model
@@ -288,10 +294,13 @@ def export_osim(result_or_model: Any, template: str | Path, path: str | Path, *,
 
     frames_moved: list[str] = []
 
-    def set_frame(jname: str, fr: ET.Element | None, T_par: np.ndarray, T_new: np.ndarray, which: str) -> None:
+    def set_frame(j: ET.Element, sock: ET.Element, body: str, fr: ET.Element | None, T_par: np.ndarray,
+                  T_new: np.ndarray) -> None:
+        """Write the pose ``T_new`` (in ``body``) of the frame ``fr`` whose parent is at ``T_par``;
+        a joint socket naming the body itself gets a new PhysicalOffsetFrame."""
+        jname = str(j.get("name"))
         if fr is None:
-            raise ModelError(f"export_osim: joint {jname!r}: the calibrated {which} frame would move, but the "
-                             f"joint connects to the body itself, not to a PhysicalOffsetFrame to write it in")
+            fr = _new_frame(j, sock, body, ground)
         local = _inv(T_par) @ T_new
         old = _local_T(fr)
         tr = fr.find("translation")
@@ -325,7 +334,7 @@ def export_osim(result_or_model: Any, template: str | Path, path: str | Path, *,
         C = cT @ (_local_T(cfr) if cfr is not None else np.eye(4))
         if not dofs:
             if changed(chain):
-                set_frame(jname, pfr, pT, group_T(chain, x) @ _inv(group_T(chain, x_t)) @ P, "parent")
+                set_frame(j, ps, pb, pfr, pT, group_T(chain, x) @ _inv(group_T(chain, x_t)) @ P)
             continue
         lead, trail = chain[:dofs[0]], chain[dofs[-1] + 1:]
         mid = [s for s in chain[dofs[0]:dofs[-1] + 1] if is_plain_constant(s)]
@@ -336,9 +345,9 @@ def export_osim(result_or_model: Any, template: str | Path, path: str | Path, *,
                              f"coordinates (inside its SpatialTransform); their calibrated values cannot be "
                              f"written to a PhysicalOffsetFrame (keep them known)")
         if changed(lead):
-            set_frame(jname, pfr, pT, group_T(lead, x) @ _inv(group_T(lead, x_t)) @ P, "parent")
+            set_frame(j, ps, pb, pfr, pT, group_T(lead, x) @ _inv(group_T(lead, x_t)) @ P)
         if changed(trail):
-            set_frame(jname, cfr, cT, _inv(group_T(trail, x)) @ group_T(trail, x_t) @ C, "child")
+            set_frame(j, cs, cb, cfr, cT, _inv(group_T(trail, x)) @ group_T(trail, x_t) @ C)
 
     # locked coordinates kept as constants
     coords_changed: list[str] = []
@@ -378,6 +387,28 @@ def export_osim(result_or_model: Any, template: str | Path, path: str | Path, *,
     text = ET.tostring(root, encoding="unicode")
     atomic_write(path, '<?xml version="1.0" encoding="UTF-8" ?>\n' + text + "\n")
     return OsimExport(path, tuple(moved), tuple(frames_moved), tuple(coords_changed), ms_path, x)
+
+
+def _new_frame(j: ET.Element, sock: ET.Element, body: str, ground: str) -> ET.Element:
+    """A PhysicalOffsetFrame ``<body>_offset`` (identity) on ``body`` in joint ``j``'s ``<frames>``,
+    written in the joint's own socket style (OpenSim 4.0 absolute paths, or the 4.0 pre-release
+    ``_connectee_name`` sockets with relative paths); the joint socket ``sock`` now names it."""
+    frames = j.find("frames")
+    if frames is None:
+        frames = ET.SubElement(j, "frames")
+    taken = {str(f.get("name")) for f in frames}
+    name, k = f"{body}_offset", 2
+    while name in taken:
+        name, k = f"{body}_offset{k}", k + 1
+    fr = ET.SubElement(frames, "PhysicalOffsetFrame", name=name)
+    if sock.tag.endswith("_connectee_name"):
+        ET.SubElement(fr, "socket_parent_connectee_name").text = f"../../{body}"
+    else:
+        ET.SubElement(fr, "socket_parent").text = "/ground" if body == ground else f"/bodyset/{body}"
+    ET.SubElement(fr, "translation").text = "0 0 0"
+    ET.SubElement(fr, "orientation").text = "0 0 0"
+    sock.text = name
+    return fr
 
 
 def _version(root: ET.Element) -> int:
