@@ -365,3 +365,67 @@ def test_known_entries_of_a_file_stay_fixed_in_an_estimator(tmp_path):
     est = mg.gauss_newton_filter(mf.model, sim.Y, mg.Priors(mf.x0, pr.S0, pr.R, pr.V),
                                  config=mg.FilterConfig(warn=False))
     assert np.all(est.X[:, k] == pr.x0[k]) and np.all(est.Err[:, k] == 0.0)
+
+
+@st.composite
+def builder_models(draw):
+    """Random builder descriptions using every joint kind (named and arbitrary axes), markers,
+    orientation sensors, goniometers and per-parameter values, known flags and prior stds."""
+    b = ModelBuilder(units=draw(st.sampled_from(("m", "mm"))))
+    bodies: list[tuple[str, str]] = []  # (name, kind)
+    n = draw(st.integers(1, 5))
+    vec = st.lists(st.floats(-1, 1, allow_nan=False), min_size=3, max_size=3).filter(
+        lambda v: np.linalg.norm(v) > 0.1)
+    for i in range(n):
+        kind = draw(st.sampled_from(("hinge", "slide", "universal", "ball", "translation", "free", "offset", "weld")))
+        parent = draw(st.sampled_from([None] + [nm for nm, _ in bodies]))
+        npar = {"hinge": 1, "slide": 1, "universal": 2, "ball": 3, "translation": 3, "free": 6, "offset": 3, "weld": 6}[kind]
+        kw: dict = {}
+        if kind in ("hinge", "slide"):
+            kw["axis"] = draw(st.one_of(st.sampled_from(("x", "y", "z")), vec))
+        if kind == "universal":
+            kw["axes"] = draw(st.lists(st.sampled_from(("x", "y", "z")), min_size=2, max_size=2))
+        if draw(st.booleans()):
+            kw["initial"] = draw(st.lists(st.floats(-5, 5, allow_nan=False), min_size=npar, max_size=npar))
+        if draw(st.booleans()):
+            kw["known"] = draw(st.lists(st.booleans(), min_size=npar, max_size=npar))
+        if draw(st.booleans()):
+            kw["prior_std"] = draw(st.floats(0.01, 3))
+        if kind not in ("offset", "weld") and draw(st.booleans()):
+            kw["category"] = draw(st.sampled_from(("time-varying", "constant")))
+        if draw(st.booleans()):
+            kw["sensor"] = draw(st.sampled_from(("position", "quaternion")))
+        name = f"b{i}"
+        b.body(name, kind, parent, **kw)
+        bodies.append((name, kind))
+    for j in range(draw(st.integers(0, 3))):
+        b.marker(f"m{j}", draw(st.sampled_from([nm for nm, _ in bodies])),
+                 initial=draw(st.lists(st.floats(-1, 1, allow_nan=False), min_size=3, max_size=3)),
+                 known=draw(st.booleans()))
+    for j in range(draw(st.integers(0, 2))):
+        b.orientation_sensor(f"s{j}", draw(st.sampled_from([nm for nm, _ in bodies])))
+    hinges = [nm for nm, k in bodies if k == "hinge"]
+    if hinges and draw(st.booleans()):
+        b.goniometer(draw(st.sampled_from(hinges)))
+    return b
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
+@given(builder_models())
+def test_round_trip_of_random_builder_models(builder):
+    """Any model the format describes (dummy segments, known entries, values) writes and reads
+    back to the same segment matrix, names, known entries, x0 and prior std."""
+    try:
+        mf = builder.build()
+    except ModelError as exc:  # a goniometer drawn on a hinge that already has a sensor
+        assert "already carries" in str(exc)
+        return
+    with tempfile.TemporaryDirectory() as d:
+        back = load_model_file(write_model_file(mf.model, Path(d) / "m.toml", x0=mf.x0,
+                                                prior_std=mf.prior_std, units=mf.units))
+    np.testing.assert_array_equal(back.model.to_segment_matrix(), mf.model.to_segment_matrix())
+    assert back.model.names == mf.model.names and back.model.state_names == mf.model.state_names
+    np.testing.assert_array_equal(back.model.known, mf.model.known)
+    np.testing.assert_array_equal(back.x0, mf.x0)
+    np.testing.assert_array_equal(back.prior_std, mf.prior_std)
+    assert back.units == mf.units
