@@ -112,7 +112,8 @@ def _position_sensor_names(model: KinematicModel) -> tuple[str, ...]:
 def _osim_up_axis(path: Path) -> str | None:
     """The vertical of an ``.osim`` model: minus its ``<gravity>`` rounded to a signed axis."""
     try:
-        g = ET.parse(path).getroot().findtext(".//Model/gravity") or ET.parse(path).getroot().findtext(".//gravity")
+        root = ET.parse(path).getroot()
+        g = root.findtext(".//Model/gravity") or root.findtext(".//gravity")
         v = np.array([float(s) for s in (g or "").split()])
     except (ET.ParseError, ValueError, OSError):
         return None
@@ -554,12 +555,12 @@ def fit(model: Any, trials: Any, *, static: Any = None, mapping: Any = None, met
     if not trial_l and not static_l:
         raise OptionError("no trials given")
     items = [(s, True) for s in static_l] + [(t, False) for t in trial_l]
-    raw = []
+    raw: list[tuple[MarkerData, str, bool]] = []
     for it, is_static in items:
         d, name = _read_trial(it)
         if isinstance(it, MarkerData):  # no file name: static1, trial1, trial2 ...
             kind = "static" if is_static else "trial"
-            name = f"{kind}{sum(1 for _, _, s in raw if s == is_static) + 1}"
+            name = f"{kind}{len([1 for _, _, s in raw if s == is_static]) + 1}"
         if d.n_frames == 0:
             raise DataShapeError(f"{name}: no frames")
         raw.append((d, name, is_static))

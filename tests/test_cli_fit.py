@@ -162,3 +162,20 @@ def test_demo_out_without_extension_prints_the_file_written(capsys, tmp_path):
     printed = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("plot:")]
     assert printed == [f"plot: {out.with_suffix('.png').resolve()}"]
     assert out.with_suffix(".png").is_file() and not out.exists()
+
+
+def test_fit_plots_are_written(data_dir, tmp_path, capsys):
+    pytest.importorskip("matplotlib")
+    from mocap_graph.io import MarkerData, read_trc
+    from mocap_graph.io.writers import write_trc
+
+    g = data_dir / "opensim_gait2354"
+    w = read_trc(g / "subject01_walk1.trc")
+    short = write_trc(tmp_path / "short.trc", MarkerData(w.labels, w.Y[:30], w.rate, w.units, w.time[:30]))
+    out = tmp_path / "o"
+    assert main(["fit", str(g / "subject01_simbody.osim"), str(short), "--out", str(out), "--plots"]) == 0
+    for name in ("short_coordinates.png", "short_residuals.png"):
+        p = out / name
+        assert p.is_file() and p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert not [p for p in out.iterdir() if p.name.startswith(".")]  # no temporary file left
+    assert "short.mot" in capsys.readouterr().out
