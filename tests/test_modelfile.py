@@ -429,3 +429,16 @@ def test_round_trip_of_random_builder_models(builder):
     np.testing.assert_array_equal(back.x0, mf.x0)
     np.testing.assert_array_equal(back.prior_std, mf.prior_std)
     assert back.units == mf.units
+
+
+@pytest.mark.parametrize("rel", ["opensim_gait2354/subject01_simbody.osim", "upper_limb/wu.osim"])
+def test_round_trip_of_imported_opensim_models(rel, data_dir, tmp_path):
+    """The real models the OpenSim importer builds (84 and 73 segments, dotted dummy names)
+    write and read back exactly, values included."""
+    from mocap_graph.io.opensim import import_osim
+
+    imp = import_osim(data_dir / rel)
+    back = load_model_file(write_model_file(imp.model, tmp_path / "m.toml", x0=imp.x0, units="m"))
+    np.testing.assert_array_equal(back.model.to_segment_matrix(), imp.model.to_segment_matrix())
+    assert back.model.names == imp.model.names and back.model.state_names == imp.model.state_names
+    np.testing.assert_array_equal(back.x0, imp.x0)
