@@ -44,11 +44,11 @@ import numpy as np
 from numba import njit
 
 from ._threads import single_threaded_blas
-from .errors import OptionError
+from .errors import DataShapeError, ModelError, OptionError
 from .kinematics import check_rotations, column_map, kernel_arrays
 from .manifold import _nb_minus_jacobian, _nb_state_minus, _nb_state_retract, rotation_triplets
 from .model import KinematicModel
-from .priors import Priors, check_priors
+from .priors import Priors, check_priors, check_scales
 from .residuals import _residual_into, check_measurements
 
 __all__ = ["FilterConfig", "FilterOutput", "extended_kalman_filter", "gauss_newton_filter", "run_filter"]
@@ -492,8 +492,8 @@ def _run_kernel(Y, x0, S0, block, args):
 
     T, nY = Y.shape
     nb = block.size
-    V, r_start = args[1], args[14]
-    nR, n_sens = V.shape[0], r_start.size
+    V, gate = args[1], args[-3]  # (R, V, ..., gate, gate_median, max_gated): one gate per sensor
+    nR, n_sens = V.shape[0], gate.size
     x_state = np.array(x0, dtype=float, copy=True)
     S_state = np.ascontiguousarray(S0[np.ix_(block, block)])
     gated_run = np.zeros(n_sens, dtype=np.int64)
@@ -512,13 +512,41 @@ def _run_kernel(Y, x0, S0, block, args):
         while t < T:
             t1 = min(T, t + n)
             tic = time.perf_counter()
-            _filter_kernel(Y, t, t1, *args, *state, *out)
+            saved = tuple(a.copy() for a in state)
+            try:
+                _filter_kernel(Y, t, t1, *args, *state, *out)
+            except np.linalg.LinAlgError as exc:  # a singular P, H or V block in some frame
+                raise _singular_frame(Y, t, t1, args, saved, out, exc) from None
             elapsed = time.perf_counter() - tic
             interrupt.check()
             n = int(min(_MAX_CHUNK, max(1, (t1 - t) * CHUNK_SECONDS / max(elapsed, 1e-6))))
             t = t1
     X, Err, Res, Pred, Cost, Iters, Obs, Gated = out
     return X, Err, Res, Pred, Cost, S_state, Iters, Obs, Gated
+
+
+def _singular_frame(Y, t0, t1, args, saved, out, exc) -> DataShapeError:
+    """The error for a LinAlgError in frames ``t0 .. t1-1``: re-runs them one at a time from the
+    saved state to name the frame."""
+    state = tuple(a.copy() for a in saved)
+    t = t0
+    try:
+        for t in range(t0, t1):
+            _filter_kernel(Y, t, t + 1, *args, *state, *out)
+    except np.linalg.LinAlgError:
+        pass
+    return DataShapeError(
+        f"frame {t + 1}: the filter's matrices became numerically singular ({exc}); the prior or "
+        "noise scales are too far apart for float64 (e.g. a datV of 1e-12 against a datS of 1e10): "
+        "give S0, R and V variances within about 1e12 of each other, or use smooth()")
+
+
+def check_has_sensors(model: KinematicModel, what: str) -> None:
+    """A :class:`~mocap_graph.errors.ModelError` for a model without sensors (nothing to
+    estimate from; a model of only a root has no entries either)."""
+    if model.n_sensors == 0:
+        raise ModelError(f"the {what} needs measurements, but {model!r} has no sensors; add a "
+                         "position, quaternion or goniometer sensor")
 
 
 def run_filter(model: KinematicModel, Y, priors: Priors, *, mode: int = 3, ekf: bool = False,
@@ -542,7 +570,8 @@ def run_filter(model: KinematicModel, Y, priors: Priors, *, mode: int = 3, ekf: 
     (radians about the segment's own axes).
     """
     cfg = config or FilterConfig()
-    Y = check_measurements(model, Y)
+    Y = check_measurements(model, Y, min_frames=1)
+    check_has_sensors(model, "filter")
     pr = check_priors(model, priors)
     if model.n_known:  # known entries: prior conditioned on them, zero variance (model.py)
         pr = Priors(pr.x0, model.condition_on_known(pr.S0), model.condition_on_known(pr.R), pr.V)
@@ -557,6 +586,17 @@ def run_filter(model: KinematicModel, Y, priors: Priors, *, mode: int = 3, ekf: 
     else:
         block, zero_cols = a_idx, np.zeros(0, np.int64)
     block = np.ascontiguousarray(block, dtype=np.int64)
+    # the filter inverts P = S + R every frame: an entry of the block with no prior variance
+    # makes the first P singular (S0 = R = 0 gave a LinAlgError from the compiled loop)
+    c_diag = np.diag(pr.S0)[block] + np.diag(pr.R)[block]
+    if np.any(c_diag <= 0):
+        i = int(block[np.flatnonzero(c_diag <= 0)[0]])
+        raise DataShapeError(
+            f"S0 + R must be positive on every entry the filter estimates: entry {i + 1} "
+            f"({model.state_names[i]}) has prior variance S0 + R = {np.diag(pr.S0)[i] + np.diag(pr.R)[i]:g} "
+            "(the filter inverts P = S + R every frame); give it a positive variance, or make it "
+            "known in the model, or leave it out with mode")
+    check_scales(model, pr, block)
     zero_cols = np.ascontiguousarray(zero_cols, dtype=np.int64)
     k = kernel_arrays(model, cfg.rotations)
     col_of, col_end = column_map(model, block)

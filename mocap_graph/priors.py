@@ -78,41 +78,110 @@ def compressed_priors(model: KinematicModel, dt: float, datS, datR, datV: float,
     return check_priors(model, Priors(x0, np.diag(std_s**2), np.diag(dt * std_r**2), np.diag(v**2)))
 
 
-def as_covariance(name: str, mat, n: int, what: str) -> np.ndarray:
+#: Relative tolerance of the definiteness checks: a covariance passes as positive
+#: semidefinite when its smallest eigenvalue is >= -EIG_TOL x its largest (rounding of a
+#: matrix product), and V as positive definite when it is > EIG_TOL x its largest.
+EIG_TOL = 1e-10
+
+
+def _eig_range(m: np.ndarray) -> tuple[float, float]:
+    """(smallest, largest) eigenvalue of the symmetric ``m`` (its diagonal when diagonal)."""
+    if m.size == 0:
+        return np.inf, 0.0
+    if np.count_nonzero(m - np.diag(np.diag(m))) == 0:
+        d = np.diag(m)
+        return float(d.min()), float(d.max())
+    ev = np.linalg.eigvalsh(m)
+    return float(ev[0]), float(ev[-1])
+
+
+def as_covariance(name: str, mat, n: int, what: str, *, definite: str = "semi") -> np.ndarray:
     """``mat`` as an (n, n) covariance (a length-n vector is its diagonal), or a
     :class:`DataShapeError` naming the matrix, the expected shape (``what``: what n counts) and
-    the offending entry: wrong shape, non-finite, not symmetric, negative diagonal."""
-    m = np.asarray(mat, float)
+    the offending entry: wrong shape, complex or non-finite, not symmetric, negative diagonal,
+    and not positive semidefinite (``definite="semi"``: smallest eigenvalue below
+    ``-EIG_TOL`` x the largest) or not positive definite (``"positive"``: smallest
+    eigenvalue not above ``EIG_TOL`` x the largest; a diagonal matrix: not every entry > 0).
+    The message gives the smallest eigenvalue (an indefinite noise matrix makes the
+    objective unbounded below: a per-frame cost of -23.3 was seen)."""
+    if np.iscomplexobj(mat):
+        raise DataShapeError(f"{name} must be real, got a complex array")
+    try:
+        m = np.asarray(mat, float)
+    except (TypeError, ValueError) as exc:
+        raise DataShapeError(f"{name} must be an array of numbers: {exc}") from None
     if m.ndim == 1 and m.size == n:
         m = np.diag(m)
     if m.shape != (n, n):
         raise DataShapeError(f"{name} must be {n} x {n} ({what}), got shape {m.shape}")
     if not np.all(np.isfinite(m)):
         raise DataShapeError(f"{name} has non-finite entries")
-    if not np.allclose(m, m.T, rtol=1e-10, atol=1e-12 * max(1.0, np.abs(m).max())):
+    if not np.allclose(m, m.T, rtol=1e-10, atol=1e-12 * max(1.0, np.abs(m).max() if m.size else 0.0)):
         i, j = (int(v) for v in np.unravel_index(np.argmax(np.abs(m - m.T)), m.shape))
         raise DataShapeError(f"{name} must be symmetric: entry ({i + 1},{j + 1}) = {m[i, j]} but ({j + 1},{i + 1}) = {m[j, i]}")
     d = np.diag(m)
     if np.any(d < 0):
         i = int(np.flatnonzero(d < 0)[0])
         raise DataShapeError(f"{name} diagonal entry {i + 1} is negative ({d[i]})")
+    lo, hi = _eig_range(0.5 * (m + m.T))
+    if definite == "positive" and not lo > EIG_TOL * max(hi, 0.0):
+        raise DataShapeError(f"{name} must be positive definite: its smallest eigenvalue is {lo:.3g} "
+                             f"(largest {hi:.3g})")
+    if lo < -EIG_TOL * max(hi, 0.0):
+        raise DataShapeError(f"{name} must be positive semidefinite: its smallest eigenvalue is "
+                             f"{lo:.3g} (largest {hi:.3g})")
     return np.ascontiguousarray(m)
 
 
+#: Largest ratio of a prior standard deviation (``sqrt`` of the diagonal of ``S0 + R`` on the
+#: estimated entries) to the smallest noise standard deviation (``sqrt`` of V's smallest
+#: eigenvalue) the estimators accept. Beyond it float64 cannot carry the prior next to the
+#: data: the filters' information matrices and GTSAM's elimination became singular (datV 1e-12
+#: or datS 1e10 on the 3-link arm: ratios 2e14 and 5e10; the usual settings are below 1e4).
+MAX_SCALE_RATIO = 1e10
+
+
+def check_scales(model: KinematicModel, priors: Priors, entries) -> None:
+    """A :class:`DataShapeError` when the prior of ``entries`` (state indices) is more than
+    :data:`MAX_SCALE_RATIO` times wider than the measurement noise (names both)."""
+    entries = np.asarray(entries, dtype=np.int64)
+    if entries.size == 0 or model.nR == 0:
+        return
+    var = np.diag(priors.S0)[entries] + np.diag(priors.R)[entries]
+    i = int(entries[int(np.argmax(var))])
+    sd_prior = float(np.sqrt(var.max()))
+    lo, _ = _eig_range(0.5 * (priors.V + priors.V.T))
+    sd_noise = float(np.sqrt(max(lo, 0.0)))
+    if sd_noise > 0 and sd_prior / sd_noise <= MAX_SCALE_RATIO:
+        return
+    raise DataShapeError(
+        f"the prior and noise scales are too far apart for float64: entry {i + 1} "
+        f"({model.state_names[i]}) has prior standard deviation {sd_prior:.3g} (S0 + R) but V's "
+        f"smallest standard deviation is {sd_noise:.3g} (ratio {sd_prior / max(sd_noise, 1e-300):.3g} "
+        f"> {MAX_SCALE_RATIO:g}); bring datS/datR and datV (or S0, R, V) closer together")
+
+
 def check_priors(model: KinematicModel, priors: Priors) -> Priors:
-    """Validate shapes, symmetry and finiteness; returns float copies."""
-    x0 = np.asarray(priors.x0, float).ravel()
+    """Validate shapes, symmetry, finiteness and definiteness (``S0``, ``R`` positive
+    semidefinite, ``V`` positive definite: :func:`as_covariance`); returns float copies."""
+    if np.iscomplexobj(priors.x0):
+        raise DataShapeError("x0 must be real, got a complex array")
+    try:
+        x0 = np.asarray(priors.x0, float).ravel()
+    except (TypeError, ValueError) as exc:
+        raise DataShapeError(f"x0 must be an array of numbers: {exc}") from None
     if x0.size != model.nX:
         raise DataShapeError(f"x0 has {x0.size} entries, the model has nX = {model.nX}")
     if not np.all(np.isfinite(x0)):
         i = int(np.flatnonzero(~np.isfinite(x0))[0])
         raise DataShapeError(f"x0 entry {i + 1} ({model.state_names[i]}) is {x0[i]}")
     out = {name: as_covariance(name, mat, n, what)
-           for name, mat, n, what in (("S0", priors.S0, model.nX, "nX"), ("R", priors.R, model.nX, "nX"),
-                                      ("V", priors.V, model.nR, "nR (residual rows)"))}
-    if np.any(np.diag(out["V"]) <= 0):
-        i = int(np.flatnonzero(np.diag(out["V"]) <= 0)[0])
-        raise DataShapeError(f"V diagonal entry {i + 1} ({model.residual_names[i]}) must be positive, got {np.diag(out['V'])[i]}")
+           for name, mat, n, what in (("S0", priors.S0, model.nX, "nX"), ("R", priors.R, model.nX, "nX"))}
+    V = as_covariance("V", priors.V, model.nR, "nR (residual rows)")
+    if np.any(np.diag(V) <= 0):
+        i = int(np.flatnonzero(np.diag(V) <= 0)[0])
+        raise DataShapeError(f"V diagonal entry {i + 1} ({model.residual_names[i]}) must be positive, got {np.diag(V)[i]}")
+    out["V"] = as_covariance("V", V, model.nR, "nR (residual rows)", definite="positive")
     return Priors(x0, out["S0"], out["R"], out["V"])
 
 

@@ -187,30 +187,99 @@ class ResidualEvaluation:
     observed: np.ndarray
 
 
-def check_measurements(model: KinematicModel, Y, *, frames_axis: int = 0) -> np.ndarray:
+#: Quaternion samples whose norm is off 1 by more than this are normalised, with a
+#: :class:`~mocap_graph.errors.MocapGraphWarning`; within it they are used as given (a norm
+#: ``1 ± ε`` scales the sample's weight by ``(1 ± ε)²``).
+QUATERNION_NORM_TOLERANCE = 1e-3
+#: Quaternion samples with a norm below this (all zeros, as writers mark a gap) are missing data.
+QUATERNION_ZERO_NORM = 1e-9
+
+
+def check_measurements(model: KinematicModel, Y, *, frames_axis: int = 0, min_frames: int = 0,
+                       what: str = "measurements") -> np.ndarray:
     """Return ``Y`` as a C-contiguous float (T, nY) array or raise a :class:`DataShapeError`.
 
     ``frames_axis=0`` means ``Y`` is (T, nY); 1 means the toolbox's (nY, T). A single frame may
-    be given as a vector. NaN is missing data; ±inf is rejected with the offending entry named.
+    be given as a vector. NaN is missing data; ±inf is rejected with the offending entry named;
+    so is a complex or non-numeric array, and fewer than ``min_frames`` frames (``what`` names
+    the array in messages, e.g. ``"trial 2"``).
+
+    Quaternion sensors: a sample whose norm is below :data:`QUATERNION_ZERO_NORM` (all zeros)
+    is missing data (set to NaN); one whose norm is off 1 by more than
+    :data:`QUATERNION_NORM_TOLERANCE` is divided by its norm. Either is reported with one
+    :class:`~mocap_graph.errors.MocapGraphWarning` per call naming the sensors; the caller's
+    array is never modified.
     """
-    Y = np.asarray(Y, dtype=float)
+    if np.iscomplexobj(Y):
+        raise DataShapeError(f"{what} must be real numbers, got a complex array (take the real part "
+                             "explicitly if that is what you mean)")
+    try:
+        Y = np.asarray(Y, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise DataShapeError(f"{what} must be an array of numbers: {exc}") from None
     if Y.ndim == 1:
         Y = Y[None, :] if frames_axis == 0 else Y[:, None]
     if Y.ndim != 2:
         raise DataShapeError(f"measurements must be a 2-D array, got {Y.ndim} dimensions")
     if frames_axis == 1:
         Y = Y.T
+    have = "have" if what.endswith("s") else "has"
     if Y.shape[1] != model.nY:
         raise DataShapeError(
-            f"measurements have {Y.shape[1]} rows per frame, the model expects {model.nY} "
+            f"{what} {have} {Y.shape[1]} rows per frame, the model expects {model.nY} "
             f"({_sensor_summary(model)})")
+    if Y.shape[0] < min_frames:
+        raise DataShapeError(f"{what} {have} {Y.shape[0]} frames, at least {min_frames} needed "
+                             f"(frames along axis {frames_axis} of a {'(T, nY)' if frames_axis == 0 else '(nY, T)'} array)")
     bad = np.isinf(Y)
     if bad.any():
         t, i = np.argwhere(bad)[0]
         raise DataShapeError(
-            f"measurement row {i + 1} ({model.measurement_names[i]}), frame {t + 1}: value {Y[t, i]} "
+            f"{what}: row {i + 1} ({model.measurement_names[i]}), frame {t + 1}: value {Y[t, i]} "
             "is infinite; use NaN for missing data")
-    return np.ascontiguousarray(Y)
+    return _normalise_quaternions(model, np.ascontiguousarray(Y), what)
+
+
+def _normalise_quaternions(model: KinematicModel, Y: np.ndarray, what: str) -> np.ndarray:
+    """Quaternion samples of ``Y`` (T, nY): near-zero ones missing, non-unit ones normalised
+    (:func:`check_measurements`); a copy when anything changes."""
+    from .model import SensorType
+
+    quat = [i for i, s in enumerate(model.sensor_segments) if model.sensor[s] == SensorType.QUATERNION]
+    if not quat or Y.shape[0] == 0:
+        return Y
+    names = model.sensor_names()
+    zeroed, scaled = [], []
+    out = Y
+    for i in quat:
+        rows = model.sensor_y_rows(i)
+        q = Y[:, rows]
+        n = np.sqrt(np.sum(q * q, axis=1))  # NaN where any component is missing
+        with np.errstate(invalid="ignore"):
+            zero = n < QUATERNION_ZERO_NORM
+            off = ~zero & (np.abs(n - 1.0) > QUATERNION_NORM_TOLERANCE)
+        if zero.any() or off.any():
+            if out is Y:
+                out = Y.copy()
+            out[np.flatnonzero(zero), rows] = np.nan
+            out[np.ix_(np.flatnonzero(off), np.arange(rows.start, rows.stop))] = q[off] / n[off, None]
+        if zero.any():
+            zeroed.append(f"{names[i]} ({int(zero.sum())})")
+        if off.any():
+            scaled.append(f"{names[i]} ({int(off.sum())}, norms {float(n[off].min()):.4g} to {float(n[off].max()):.4g})")
+    if zeroed or scaled:
+        import warnings
+
+        from .errors import MocapGraphWarning
+
+        parts = []
+        if zeroed:
+            parts.append("all-zero quaternion samples treated as missing data: " + ", ".join(zeroed))
+        if scaled:
+            parts.append(f"quaternion samples with a norm off 1 by more than {QUATERNION_NORM_TOLERANCE:g} "
+                         "normalised: " + ", ".join(scaled))
+        warnings.warn(f"{what}: " + "; ".join(parts), MocapGraphWarning, stacklevel=3)
+    return out
 
 
 def _sensor_summary(model: KinematicModel) -> str:

@@ -47,11 +47,11 @@ import gtsam
 import numpy as np
 import scipy.linalg
 
-from ..errors import DataShapeError, OptionError
+from ..errors import DataShapeError, ModelError, OptionError
 from ..kinematics import check_rotations, column_map, kernel_arrays
 from ..manifold import right_jacobian, rotation_triplets, state_minus, state_minus_jacobians, state_retract
 from ..model import Category, KinematicModel
-from ..priors import Priors, check_priors
+from ..priors import Priors, check_priors, check_scales
 from ..residuals import _residual_batch, _residual_batch_columns, check_measurements
 
 __all__ = ["W_KEY", "GraphProblem", "RobustLoss", "build_nonlinear_graph"]
@@ -164,9 +164,15 @@ class GraphProblem:
         check_rotations(rotations)
         if isinstance(Ys, np.ndarray):
             Ys = [Ys]
-        Ys = [check_measurements(model, Y) for Y in Ys]
+        Ys = list(Ys)
+        many = len(Ys) > 1
+        Ys = [check_measurements(model, Y, min_frames=1, what=f"trial {i + 1}" if many else "measurements")
+              for i, Y in enumerate(Ys)]
         if not Ys:
             raise DataShapeError("no trials given")
+        if model.n_sensors == 0:
+            raise ModelError(f"the smoother needs measurements, but {model!r} has no sensors; add a "
+                             "position, quaternion or goniometer sensor")
         pr = check_priors(model, priors)
         if model.n_known:  # known entries: prior conditioned on them, zero variance (model.py)
             pr = Priors(pr.x0, model.condition_on_known(pr.S0), model.condition_on_known(pr.R), pr.V)
@@ -178,6 +184,7 @@ class GraphProblem:
         names = model.state_names
         C = pr.S0 + pr.R
         A = np.concatenate([p_idx, w_idx])
+        check_scales(model, pr, A)
         C_AA = C[np.ix_(A, A)]
         if inact.size:
             # condition the prior on the inactive entries being exactly at x0 (mean unchanged)
@@ -245,11 +252,13 @@ class GraphProblem:
         return o
 
     # ------------------------------------------------------------------ whitening of V
-    def _measurement_whitening(self, Y: np.ndarray):
+    def _measurement_whitening(self, Y: np.ndarray, compact: bool = True):
         """Per frame the whitening matrix of the observed rows, embedded in nR x nR with zero rows
         and columns for unobserved rows. Diagonal ``V`` (the usual case) is a per-row scale.
 
-        Returns ``(scale (T, nR), None)`` for diagonal V, else ``(None, M (T, nR, nR))``.
+        Returns ``(scale (T, nR), None)`` for diagonal V, else ``(None, M)``: with ``compact``
+        a :class:`BlockWhitening` (O(T · blocks) memory for a V that is block diagonal, e.g.
+        per sensor), without it the dense ``M`` (T, nR, nR).
         """
         m = self.model
         V = self.priors.V
@@ -258,6 +267,8 @@ class GraphProblem:
         if np.count_nonzero(V - np.diag(np.diag(V))) == 0:
             sd = np.sqrt(np.diag(V))
             return np.where(obs, 1.0 / sd, 0.0), None
+        if compact:
+            return None, BlockWhitening.build(V, obs, m.residual_names)
         M = np.zeros((Y.shape[0], m.nR, m.nR))
         cache: dict[bytes, np.ndarray] = {}
         for t in range(Y.shape[0]):
@@ -345,8 +356,9 @@ class GraphProblem:
         return self.evaluate_block(self.Ys[trial], self._whiten[trial], Xp, w, jacobian)
 
     def whitening(self, Y: np.ndarray):
-        """The measurement whitening of frames ``Y`` (T, nY), for :meth:`evaluate_block`."""
-        return self._measurement_whitening(check_measurements(self.model, Y))
+        """The measurement whitening of frames ``Y`` (T, nY), for :meth:`evaluate_block`
+        (dense ``(T, nR, nR)`` for a non-diagonal V: meant for a few frames at a time)."""
+        return self._measurement_whitening(check_measurements(self.model, Y), compact=False)
 
     def evaluate_block(self, Y: np.ndarray, whitening, Xp: np.ndarray, w: np.ndarray,
                        jacobian: bool = True, robust: bool = True) -> Linearization:
@@ -374,6 +386,8 @@ class GraphProblem:
         scale, M = whitening
         if M is None:
             e = r0 * scale
+        elif isinstance(M, BlockWhitening):
+            e = M.apply(r0)
         else:
             e = np.einsum("tij,tj->ti", M, r0)
         weights = np.ones((X.shape[0], m.n_sensors))
@@ -387,6 +401,9 @@ class GraphProblem:
         B = J[:, :, pos_w]
         if M is None:
             row_scale = scale
+        elif isinstance(M, BlockWhitening):
+            A, B = M.apply(A), M.apply(B)
+            row_scale = np.ones_like(e)
         else:
             A = np.einsum("tij,tjk->tik", M, A)
             B = np.einsum("tij,tjk->tik", M, B)
@@ -537,6 +554,75 @@ class GraphProblem:
             for f in self.frame_factors(i, Xp, w, 0, Xp.shape[0]):
                 g.add(f)
         return g
+
+
+@dataclass(frozen=True, eq=False)
+class BlockWhitening:
+    """The measurement whitening of a non-diagonal ``V`` without a (T, nR, nR) array.
+
+    The residual rows split into ``blocks``: the connected groups of ``V``'s non-zero pattern
+    (one per sensor for a per-sensor V; one block for a dense V). ``V`` is block diagonal in
+    them, so is its restriction to a frame's observed rows, and so is that restriction's
+    whitening ``L⁻¹`` (``L Lᵀ = V_oo``): block ``b`` of a frame depends only on which of the
+    block's rows are observed. Per block, ``mats[b]`` (P_b, n_b, n_b) holds the whitening of
+    each distinct observed pattern (zero rows and columns for unobserved rows) and
+    ``pattern[:, b]`` (T,) the pattern of each frame. Memory O(T · n_blocks + Σ P_b n_b²)
+    instead of O(T · nR²) (``bench/bench_memory.py``); the products are those of the dense
+    ``M`` without its zero blocks (``tests/test_hostile_inputs.py`` compares them).
+    """
+
+    blocks: tuple[np.ndarray, ...]
+    mats: tuple[np.ndarray, ...]
+    pattern: np.ndarray  #: (T, n_blocks) int
+
+    @classmethod
+    def build(cls, V: np.ndarray, obs: np.ndarray, names) -> BlockWhitening:
+        from scipy.sparse.csgraph import connected_components
+
+        n_comp, label = connected_components(V != 0, directed=False)
+        order = np.argsort([np.flatnonzero(label == c)[0] for c in range(n_comp)], kind="stable")
+        blocks, mats = [], []
+        pattern = np.zeros((obs.shape[0], n_comp), dtype=np.int64)
+        for b, c in enumerate(order):
+            rows = np.flatnonzero(label == c)
+            ob = obs[:, rows]
+            uniq, inv = np.unique(ob, axis=0, return_inverse=True)
+            Mb = np.zeros((uniq.shape[0], rows.size, rows.size))
+            for p in range(uniq.shape[0]):
+                idx = np.flatnonzero(uniq[p])
+                if idx.size:
+                    Mb[p][np.ix_(idx, idx)] = _chol_inv(V[np.ix_(rows[idx], rows[idx])], "V",
+                                                        [names[i] for i in rows[idx]])
+            blocks.append(rows)
+            mats.append(Mb)
+            pattern[:, b] = np.asarray(inv).ravel()
+        return cls(tuple(blocks), tuple(mats), pattern)
+
+    def __getitem__(self, frames: slice) -> BlockWhitening:
+        """The whitening of a range of frames (``M[start:stop]`` as for the dense array)."""
+        return BlockWhitening(self.blocks, self.mats, self.pattern[frames])
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.pattern.shape[0])
+
+    def apply(self, a: np.ndarray) -> np.ndarray:
+        """``M_t a_t`` for every frame: ``a`` (T, nR) or (T, nR, k), rows in the residual layout."""
+        out = np.zeros_like(a)
+        for rows, Mb, pat in zip(self.blocks, self.mats, self.pattern.T):
+            for p in np.unique(pat):
+                f = np.flatnonzero(pat == p)
+                sub = a[f][:, rows]
+                out[np.ix_(f, rows)] = np.einsum("ij,tj...->ti...", Mb[p], sub)
+        return out
+
+    def dense(self) -> np.ndarray:
+        """The (T, nR, nR) array it stands for (tests, small T)."""
+        nR = sum(r.size for r in self.blocks)
+        M = np.zeros((self.n_frames, nR, nR))
+        for rows, Mb, pat in zip(self.blocks, self.mats, self.pattern.T):
+            M[:, rows[:, None], rows[None, :]] = Mb[pat]
+        return M
 
 
 def _observed_rows(model: KinematicModel, Y: np.ndarray) -> np.ndarray:
