@@ -27,6 +27,16 @@ original's Gauss-Newton filter (``estimate``) in factor-graph form, with its lin
 stopping rule, and with the prior of each frame centred on the previous estimate as the
 original does. Larger lags relinearise the recent frames as well (a fixed-lag smoother).
 
+Lag > 0 (unsupported on nonlinear models, :data:`LAG_WARNING`): the prior left by a
+marginalised frame is linear in the constants about their estimate at that time, while the
+window's factors are relinearised at the constants' current estimate, so the two disagree
+about the same directions (the usual fixed-lag inconsistency; first-estimate Jacobians would
+fix it and are not implemented). Measured on ``simulate_five_finger_hand(300, seed=0,
+ratio=50)``: lag 0 matches the Gauss-Newton filter to 4e-9 standard errors; lag 3 differs from
+it by 41 standard errors (median over frames of the largest constant) and 73 at the last frame,
+and is further from the truth (median |error| / stderr 2.99 against 2.42). In the
+linear-Gaussian case every lag is exact (``tests/test_graph_linear.py``). Using it warns.
+
 Manifold rotations (``IncrementalConfig(rotations="manifold")``): the window's factors are the
 problem's (:class:`.factors.GraphProblem`: ``⊖`` differences, local Jacobians, steps by
 retraction), and a marginalised prior ``e = Σ_i A_i (v_i ⊖ lin_i) - b`` keeps its linearisation
@@ -38,6 +48,7 @@ from __future__ import annotations
 
 import sys
 import time
+import warnings
 from dataclasses import dataclass
 
 import gtsam
@@ -45,7 +56,7 @@ import numpy as np
 import scipy.linalg
 
 from .._threads import single_threaded_blas
-from ..errors import DataShapeError, OptionError
+from ..errors import DataShapeError, MocapGraphWarning, OptionError
 from ..kinematics import check_rotations
 from ..model import KinematicModel
 from ..priors import Priors
@@ -61,6 +72,14 @@ from .marginals import (
 )
 
 __all__ = ["IncrementalConfig", "IncrementalResult", "IncrementalSolver", "estimate_incremental"]
+
+
+#: Issued for ``IncrementalConfig(lag > 0)``: see the module docstring, 'Lag > 0'.
+LAG_WARNING = ("IncrementalConfig(lag={lag}) is exact only for linear-Gaussian models: on a nonlinear "
+               "model the marginalised prior keeps the linearisation of older constants while the "
+               "window relinearises them, and the filtered constants drift from the Gauss-Newton "
+               "filter's far beyond their standard errors (measured on the five-finger hand); use "
+               "lag=0 for filtering and mocap_graph.smooth for smoothing")
 
 
 @dataclass(frozen=True)
@@ -153,6 +172,8 @@ class IncrementalSolver:
     def __init__(self, model: KinematicModel, priors: Priors, *, mode: int = 3,
                  config: IncrementalConfig | None = None) -> None:
         self.config = config or IncrementalConfig()
+        if self.config.lag > 0:
+            warnings.warn(LAG_WARNING.format(lag=self.config.lag), MocapGraphWarning, stacklevel=2)
         dummy = np.full((1, model.nY), np.nan)
         self.problem = GraphProblem.create(model, [dummy], priors, mode=mode,
                                            rotations=self.config.rotations)

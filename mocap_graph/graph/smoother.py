@@ -12,7 +12,9 @@ objective at every start of :data:`STARTS` — the Gauss-Newton filter's traject
 two passes (constants from the filter's last frame, then the EKF with them fixed), the same with
 the first pass backwards in time, every frame at the prior mean — and descends from the lowest;
 a single name restricts it to that start; ``smooth(..., X_init=...)`` gives an explicit one.
-Outliers: :class:`OutlierRejection` (default). Every doubt is recorded in
+Outliers: :class:`OutlierRejection` (default: a model-free screen for spikes and label swaps,
+gating after the first descent, graduated robust losses, then a check of who takes the blame).
+Every doubt is recorded in
 ``SmootherResult.warnings`` and issued as a :class:`~mocap_graph.errors.MocapGraphWarning`.
 
 Linear solves eliminate each trial :data:`CHUNK` frames at a time (:func:`solve_linear`);
@@ -76,7 +78,10 @@ class OutlierRejection:
 
     i.e. when it is less likely than ``tail`` under the noise model, scaled up for a sensor that
     is noisier than ``V`` says (so a noisy sensor is not mistaken for a stream of outliers; the
-    median ignores the outliers themselves). Procedure (:func:`solve_problem`): samples more
+    median ignores the outliers themselves). Procedure (:func:`solve_problem`): with
+    ``prescreen`` (default) a model-free screen of the marker data first sets aside isolated
+    spikes (``spike_threshold``, :func:`spike_mask`) and label swaps between neighbouring markers
+    (``swap_threshold``, :func:`swapped_stretches`), see :func:`prescreen`; then samples more
     than ``screen_factor`` times over the gate at the start are set aside at once (a 1e12
     glitch never enters a linear solve); after the first (Gaussian) descent every sample is
     tested; on clean data that is all. Otherwise the descent starts again with graduated robust
@@ -85,24 +90,34 @@ class OutlierRejection:
     descents without the samples that fail the gate (treated as missing data; set-aside ones
     may come back), at most ``max_rounds`` times, until that set stops changing. The answer is
     the Gaussian MAP of the inliers, so its standard errors are those of the Gaussian model.
-    Flagged samples are reported (``SmootherResult.outliers``) and warned about.
+    Last, who takes the blame: where an orientation sensor (any non-marker sensor) was flagged,
+    other choices of outliers are tried frame by frame (:func:`reassign_blame`) and over
+    stretches (``_Run._stretch_blame``), judged by the truncated-quadratic objective (inliers'
+    ``F`` plus ``½ χ²_{n_s}(1 - tail)`` per sample left out). Flagged samples are reported
+    (``SmootherResult.outliers``, screened ones included) and warned about.
 
-    Limits (measured): single glitches of any size are set aside; a burst on one marker or 5% of
-    the samples corrupted at random on the 3-link arm, whose loose motion prior lets a pose
-    follow a bad marker, still leave a joint-angle RMSE many times the clean one (better than
-    the plain Gaussian smoother's, not within 1.5x), with the orientation sensors blamed.
+    Measured (``tests/test_contamination.py``, ``bench/RESULTS.md``): 5% gross errors plus two
+    1 s label swaps leave the joint-angle RMSE within 1.5x of the clean one on the seeded 3-link
+    arm and five-finger hand cases; single glitches of any size are set aside.
     """
 
     tail: float = 1e-6
     huber_scale: float = 3.0
     screen_factor: float = 1e4
     max_rounds: int = 4
+    prescreen: bool = True
+    spike_threshold: float = 4.0
+    swap_threshold: float = 6.0
 
     def __post_init__(self) -> None:
         _check_number("OutlierRejection.tail", self.tail, low=0.0, high=1.0, open_low=True, open_high=True)
         _check_number("OutlierRejection.huber_scale", self.huber_scale, low=0.0, open_low=True)
         _check_number("OutlierRejection.screen_factor", self.screen_factor, low=1.0)
         _check_number("OutlierRejection.max_rounds", self.max_rounds, low=1, integer=True)
+        _check_number("OutlierRejection.spike_threshold", self.spike_threshold, low=0.0, open_low=True)
+        _check_number("OutlierRejection.swap_threshold", self.swap_threshold, low=0.0, open_low=True)
+        if not isinstance(self.prescreen, bool):
+            raise OptionError(f"OutlierRejection.prescreen must be True or False, got {self.prescreen!r}")
 
 
 def _check_number(name: str, value, *, low=None, high=None, open_low: bool = False,
@@ -427,6 +442,302 @@ def detect_outliers(problem: GraphProblem, Xp_list: list[np.ndarray], w: np.ndar
     return [(u2 > thr[None, :]) & obs for u2, obs, _ in per]
 
 
+# ------------------------------------------------------------------ model-free pre-screen
+def _position_sensor_indices(model: KinematicModel) -> list[int]:
+    return [i for i, s in enumerate(model.sensor_segments) if model.sensor[s] == SensorType.POSITION]
+
+
+def spike_mask(P: np.ndarray, threshold: float = 4.0, rounds: int = 4, steps: bool = True) -> np.ndarray:
+    """(T,) bool: the samples of one marker's trajectory ``P`` (T, 3) (NaN where missing) that
+    are isolated spikes, without any model.
+
+    Each sample is compared with the cubic through its two neighbours on either side,
+    ``r_t = y_t - (-y_{t-2} + 4 y_{t-1} + 4 y_{t+1} - y_{t+2}) / 6`` (exact for any cubic motion;
+    noise σ gives ``r`` a standard deviation of 1.37σ per coordinate). With ``s_j`` the robust
+    scale (1.4826 · MAD) of coordinate j of ``r`` over the trial, a sample is a spike when
+    ``z_t = ‖r_t / s‖ > threshold · √3`` and ``z_t`` is the largest within ±2 frames (a spike of
+    size e leaves ``-2e/3`` on its neighbours). Flagged samples are removed and the test repeated
+    (``rounds`` times at most), so neighbouring spikes are found one after the other. A step
+    (a label swap's onset) flags the two frames around it (with ``steps=False`` two neighbouring
+    frames flagged together are left alone)."""
+    T = P.shape[0]
+    missing = ~np.all(np.isfinite(P), axis=1)
+    out = np.zeros(T, dtype=bool)
+    if T < 5:
+        return out
+    for _ in range(rounds):
+        Q = np.where((missing | out)[:, None], np.nan, P)
+        r = np.full((T, 3), np.nan)
+        r[2:-2] = Q[2:-2] - (-Q[:-4] + 4.0 * Q[1:-3] + 4.0 * Q[3:-1] - Q[4:]) / 6.0
+        ok = np.all(np.isfinite(r), axis=1)
+        if ok.sum() < 10:
+            break
+        scale = 1.4826 * np.median(np.abs(r[ok] - np.median(r[ok], axis=0)), axis=0)
+        if not np.all(scale > 0):
+            break
+        z = np.zeros(T)
+        z[ok] = np.sqrt(np.sum((r[ok] / scale) ** 2, axis=1))
+        zp = np.pad(z, 2)
+        local_max = np.max(np.stack([zp[i:i + T] for i in range(5)]), axis=0)
+        new = (z > threshold * np.sqrt(3.0)) & (z >= local_max)
+        if not steps:
+            pair = new[1:] & new[:-1]
+            new[1:] &= ~pair
+            new[:-1] &= ~pair
+        if not new.any():
+            break
+        out |= new
+    return out
+
+
+def _predict(V: np.ndarray, gaps: np.ndarray, order: int) -> np.ndarray:
+    """Prediction of each row of ``V`` (n, 3) from the rows before it: the previous one
+    (``order`` 1) or the line through the previous two, gap-aware (``order`` 2)."""
+    p = np.full_like(V, np.nan)
+    if len(V) > 1:
+        p[1:] = V[:-1]
+    if order == 2 and len(V) > 2:
+        p[2:] = V[1:-1] + (V[1:-1] - V[:-2]) * (gaps[2:] / gaps[1:-1])[:, None]
+    return p
+
+
+def swapped_stretches(Pa: np.ndarray, Pb: np.ndarray, threshold: float = 6.0,
+                      switch_cost: float = 0.25, stay_cost: float = 0.005) -> np.ndarray:
+    """(T,) bool: the frames in which two markers' labels are exchanged, relative to the
+    labelling of the majority of frames, without any model.
+
+    ``Pa``, ``Pb`` (T, 3), NaN where missing. A swap flips the sign of ``d = y_a - y_b`` while
+    the markers themselves move on continuously. Over the frames where both are seen, a
+    two-state Viterbi path σ_t ∈ {kept, exchanged} minimises
+
+        Σ_t min(‖σ_t d_t - p_t‖², c_t²) / c_t²  +  switch_cost · #switches  +  stay_cost · #exchanged,
+
+    ``p_t`` the prediction of σ_t d_t from the frames before (the previous frame, or the line
+    through the previous two, whichever predicts these two markers better: its median error
+    times ``threshold`` is ``c``, grown with the gap to the last frame seen). A switch is
+    allowed only where the exchange is unambiguous: each marker lands within ``c/2`` of the
+    other's prediction, and the markers are further than ``c`` apart. Capped costs make a
+    single spike unable to pay for a switch; the small cost of staying exchanged ends false
+    stretches."""
+    T = Pa.shape[0]
+    out = np.zeros(T, dtype=bool)
+    d = Pa - Pb
+    valid = np.flatnonzero(np.all(np.isfinite(d), axis=1))
+    if valid.size < 10:
+        return out
+    a, b, v = Pa[valid], Pb[valid], d[valid]
+    gaps = np.r_[1.0, np.diff(valid).astype(float)]
+    best: tuple[float, int, np.ndarray, np.ndarray] | None = None
+    for order in (1, 2):
+        pa, pb = _predict(a, gaps, order), _predict(b, gaps, order)
+        err = np.concatenate([np.linalg.norm(x - px, axis=1)[2:] / gaps[2:] ** order
+                              for x, px in ((a, pa), (b, pb))])
+        c1 = threshold * float(np.median(err))
+        if best is None or c1 < best[0]:
+            best = (c1, order, pa, pb)
+    assert best is not None
+    c1, order, pa, pb = best
+    if not c1 > 0:
+        return out
+    pv = pa - pb
+    c2 = (c1 * gaps**order) ** 2
+    keep = np.minimum(np.sum((v - pv) ** 2, axis=1), c2) / c2
+    flip = np.minimum(np.sum((v + pv) ** 2, axis=1), c2) / c2
+    with np.errstate(invalid="ignore"):
+        allow = ((np.sum((a - pb) ** 2, axis=1) < c2 / 4) & (np.sum((b - pa) ** 2, axis=1) < c2 / 4)
+                 & (np.minimum(np.linalg.norm(v, axis=1), np.linalg.norm(pv, axis=1)) > c1))
+    keep[:order] = 0.0
+    flip[:order] = 1.0
+    allow[:order] = False
+    switch = np.where(allow, switch_cost, np.inf)
+    n = len(v)
+    back = np.zeros((n, 2), dtype=np.int8)
+    cost0, cost1 = 0.0, 0.0
+    for t in range(1, n):
+        c00, c10 = cost0 + keep[t], cost1 + flip[t] + switch[t]
+        c11, c01 = cost1 + keep[t] + stay_cost, cost0 + flip[t] + switch[t] + stay_cost
+        back[t, 0] = 0 if c00 <= c10 else 1
+        back[t, 1] = 1 if c11 <= c01 else 0
+        cost0, cost1 = min(c00, c10), min(c11, c01)
+    state = np.zeros(n, dtype=np.int8)
+    state[-1] = 0 if cost0 <= cost1 else 1
+    for t in range(n - 1, 0, -1):
+        state[t - 1] = back[t, state[t]]
+    if state.sum() > n / 2:
+        state = 1 - state
+    # a frame where one of the two is missing takes the state of the last frame both were seen
+    last = np.maximum.accumulate(np.where(np.isin(np.arange(T), valid), np.arange(T), -1))
+    pos_in_valid = np.searchsorted(valid, np.maximum(last, 0))
+    out[:] = (last >= 0) & state.astype(bool)[np.minimum(pos_in_valid, n - 1)]
+    out[valid[-1] + 1:] = False
+    return out
+
+
+def prescreen(model: KinematicModel, Y: np.ndarray, rule: OutlierRejection | None = None,
+              neighbours: int = 3) -> tuple[np.ndarray, list[tuple[int, int, int]]]:
+    """Model-free screen of one trial's marker data ``Y`` (T, nY): ``(mask (T, n_sensors), swaps)``.
+
+    First every marker's isolated spikes (:func:`spike_mask`); then, on the data without them,
+    label swaps between each marker and its ``neighbours`` nearest markers (median positions;
+    :func:`swapped_stretches`): both markers of a swapped stretch are masked; last, spikes
+    again on what is left. ``swaps`` lists ``(sensor a, sensor b, frames exchanged)``. Only
+    position sensors are screened (orientation sensors and goniometers are left to the model
+    gate)."""
+    rule = rule or OutlierRejection()
+    T = Y.shape[0]
+    mask = np.zeros((T, model.n_sensors), dtype=bool)
+    pos = _position_sensor_indices(model)
+    if not pos or T < 10:
+        return mask, []
+    P = {i: Y[:, model.sensor_y_rows(i)] for i in pos}
+    spikes = {i: spike_mask(P[i], rule.spike_threshold, steps=False) for i in pos}
+    clean = {i: np.where(spikes[i][:, None], np.nan, P[i]) for i in pos}
+    swaps: list[tuple[int, int, int]] = []
+    if len(pos) >= 2:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # a marker never seen: NaN median
+            centre = np.array([np.nanmedian(P[i], axis=0) for i in pos])
+        dist = np.linalg.norm(centre[:, None, :] - centre[None, :, :], axis=2)
+        dist[np.isnan(dist)] = np.inf
+        np.fill_diagonal(dist, np.inf)
+        pairs = sorted({(min(x, y), max(x, y)) for x in range(len(pos))
+                        for y in np.argsort(dist[x])[:neighbours] if np.isfinite(dist[x, y])})
+        for x, y in pairs:
+            ia, ib = pos[x], pos[int(y)]
+            # on the data without spikes (a spike can hide a switch) and as measured (removing
+            # the spikes can leave a gap across which the switch is not clear)
+            st = (swapped_stretches(clean[ia], clean[ib], rule.swap_threshold)
+                  | swapped_stretches(P[ia], P[ib], rule.swap_threshold))
+            if st.any():
+                mask[st, ia] = True
+                mask[st, ib] = True
+                swaps.append((ia, ib, int(st.sum())))
+    for i in pos:
+        rest = np.where(mask[:, i][:, None], np.nan, P[i])
+        mask[:, i] |= spikes[i] | spike_mask(rest, rule.spike_threshold)
+        mask[:, i] &= np.all(np.isfinite(P[i]), axis=1)
+    return mask, swaps
+
+
+# ------------------------------------------------------------------ who takes the blame
+#: Hypotheses tried per frame at most by :func:`reassign_blame`.
+MAX_HYPOTHESES = 64
+
+
+def _frame_cost(problem: GraphProblem, i: int, t: int, x: np.ndarray, Xp: np.ndarray, w: np.ndarray,
+                drop: tuple[int, ...], jacobian: bool):
+    """Whitened residuals (and Jacobian on δx) of frame t of trial i alone, at state x (nPa,):
+    its measurements without the sensors ``drop``, the Brownian links to the neighbouring
+    frames (held at Xp) and, for the first frame, the prior."""
+    m = problem.model
+    Y = problem.Ys[i][t:t + 1].copy()
+    for s in drop:
+        Y[0, m.sensor_y_rows(s)] = np.nan
+    lin = problem.evaluate_block(Y, problem.whitening(Y), x[None, :], w, jacobian, robust=False)
+    es = [lin.e_meas[0]]
+    As = [lin.A_meas[0]] if jacobian else []
+    T = Xp.shape[0]
+    if problem.nPa and t > 0:
+        out = problem.brownian(np.stack([Xp[t - 1], x]), jacobian)
+        es.append(out[0][0] if jacobian else out[0])
+        if jacobian:
+            As.append(out[2][0])
+    if problem.nPa and t < T - 1:
+        out = problem.brownian(np.stack([x, Xp[t + 1]]), jacobian)
+        es.append(out[0][0] if jacobian else out[0])
+        if jacobian:
+            As.append(out[1][0])
+    if problem.nPa and t == 0:
+        es.append(problem.prior_terms(x, w)[1])
+        if jacobian:
+            As.append(problem.prior_jacobians(x, w)[1])
+    e = np.concatenate(es)
+    return (e, np.concatenate(As, axis=0)) if jacobian else (e, None)
+
+
+def _solve_frame(problem: GraphProblem, i: int, t: int, Xp: np.ndarray, w: np.ndarray,
+                 drop: tuple[int, ...], iterations: int = 15) -> tuple[np.ndarray, float]:
+    """Frame t's state minimising :func:`_frame_cost` (Gauss-Newton with backtracking from the
+    current state and from each neighbour's), and that cost ½‖e‖²."""
+    T = Xp.shape[0]
+    best_x, best_F = Xp[t], np.inf
+    for x in [Xp[t]] + [Xp[k] for k in (t - 1, t + 1) if 0 <= k < T]:
+        with np.errstate(all="ignore"):
+            e, _ = _frame_cost(problem, i, t, x, Xp, w, drop, False)
+            F = 0.5 * float(e @ e)
+            for _ in range(iterations):
+                e, A = _frame_cost(problem, i, t, x, Xp, w, drop, True)
+                dx = np.linalg.lstsq(A, -e, rcond=None)[0]
+                s, moved = 1.0, False
+                for _ in range(20):
+                    xn = problem.retract_frame(x, s * dx)
+                    en, _ = _frame_cost(problem, i, t, xn, Xp, w, drop, False)
+                    Fn = 0.5 * float(en @ en)
+                    if np.isfinite(Fn) and Fn <= F:
+                        moved = True
+                        break
+                    s *= 0.5
+                if not moved:
+                    break
+                done = F - Fn <= 1e-9 * max(1.0, F)
+                x, F = xn, Fn
+                if done:
+                    break
+        if F < best_F:
+            best_x, best_F = x, F
+    return best_x, best_F
+
+
+def reassign_blame(problem: GraphProblem, Xp_list: list[np.ndarray], w: np.ndarray,
+                   masks: list[np.ndarray], rule: OutlierRejection) -> tuple[list[np.ndarray], int]:
+    """Frame by frame, whether another choice of outliers explains the frame better.
+
+    A frame's samples can conflict in more than one way: with a loose motion prior a pose can
+    follow a bad marker, and then the orientation sensors, not the marker, fail the gate. In
+    each frame where a sensor other than a marker was flagged, every set ``S`` of at most as
+    many of that frame's observed samples is tried: the frame's state alone is solved with
+    ``S`` left out (:func:`_solve_frame`: its measurements, the Brownian links to its
+    neighbours held fixed, the prior on the first frame) and scored by that cost plus
+    ``½ χ²_{n_s}(1 - tail)`` per sample left out (a sample left out costs what an inlier at the
+    gate would). The lowest score wins if the samples it keeps pass the gate. ``problem`` is
+    the data with nothing flagged. Returns the new masks and the number of frames changed."""
+    from itertools import combinations
+
+    from scipy.stats import chi2 as _chi2
+
+    m = problem.model
+    is_pos = np.array([m.sensor[s] == SensorType.POSITION for s in m.sensor_segments], dtype=bool)
+    rows = np.diff(np.append(m.r_start, m.nR))
+    gate = _chi2.isf(rule.tail, rows)
+    out = [mk.copy() for mk in masks]
+    changed = 0
+    for i, (Xp, mk) in enumerate(zip(Xp_list, masks)):
+        observed = _sample_chi2(problem, i, Xp, w)[1]
+        for t in (int(f) for f in np.flatnonzero((mk & ~is_pos[None, :]).any(axis=1))):
+            cur = tuple(int(s) for s in np.flatnonzero(mk[t]))
+            obs = [int(s) for s in np.flatnonzero(observed[t])]
+            hyps = [S for k in range(1, len(cur) + 1) for S in combinations(obs, k)]
+            if len(hyps) > MAX_HYPOTHESES or not hyps:
+                continue
+            best, best_score = None, np.inf
+            for S in hyps:
+                x, F = _solve_frame(problem, i, t, Xp, w, S)
+                lin = problem.evaluate_block(problem.Ys[i][t:t + 1], problem.whitening(problem.Ys[i][t:t + 1]),
+                                             x[None, :], w, False, robust=False)
+                u2 = np.add.reduceat(lin.e_meas[0] ** 2, m.r_start)
+                kept = [s for s in obs if s not in S]
+                if kept and np.any(u2[kept] > gate[kept]):
+                    continue
+                score = F + 0.5 * float(np.sum(gate[list(S)]))
+                if score < best_score:
+                    best, best_score = S, score
+            if best is not None and set(best) != set(cur):
+                out[i][t] = False
+                out[i][t, list(best)] = True
+                changed += 1
+    return out, changed
+
+
 def _without(problem: GraphProblem, masks: list[np.ndarray], robust: RobustLoss | None) -> GraphProblem:
     """The problem with the masked samples treated as missing data and the given robust loss."""
     m = problem.model
@@ -503,8 +814,16 @@ def solve_problem(problem: GraphProblem, config: SmootherConfig | None = None,
     cfg = config or SmootherConfig()
     notes: list[str] = []
     failed: dict[str, str] = {}
+    full = problem
     with single_threaded_blas():
         t0 = time.perf_counter()
+        screened = [np.zeros((Y.shape[0], problem.model.n_sensors), dtype=bool) for Y in problem.Ys]
+        swaps: list[list[tuple[int, int, int]]] = [[] for _ in problem.Ys]
+        if cfg.outliers is not None and cfg.outliers.prescreen:
+            for i, Y in enumerate(problem.Ys):
+                screened[i], swaps[i] = prescreen(problem.model, Y, cfg.outliers)
+            if any(mk.any() for mk in screened):
+                problem = _without(full, screened, full.robust)  # the screened samples are missing data
         if X_init is not None:
             _check_X_init(problem, X_init)
             Xp, w = problem.initial_values(X_init, w_init)
@@ -565,14 +884,16 @@ def solve_problem(problem: GraphProblem, config: SmootherConfig | None = None,
         t2 = time.perf_counter()
         result = _finish(run.work, run.Xp, run.w, run.F, cfg, run.history, run.converged)
         result.timings.update({"init": t_init, "solve": t_solve, "marginals": time.perf_counter() - t2})
-        n_samples = sum(int(np.count_nonzero(_sample_chi2(problem, i, x, run.w)[1])) for i, x in enumerate(run.Xp)) \
+        n_samples = sum(int(np.count_nonzero(_sample_chi2(full, i, x, run.w)[1])) for i, x in enumerate(run.Xp)) \
             if problem.model.n_sensors else 0
-        n_out = sum(int(mk.sum()) for mk in run.masks)
+        all_masks = [mk | sc for mk, sc in zip(run.masks, screened)]
+        n_out = sum(int(mk.sum()) for mk in all_masks)
         result.info.update({
             "restarts": restarts, "measurement_chi2": chi2, "start": winner,
             "start_objectives": start_objectives, "failed_starts": failed,
             "stop_reason": run.stop, "gradient_norm": _gradient_norm(run.work, run.Xp, run.w),
-            "outliers": run.masks, "outlier_rounds": run.rounds, "n_outliers": n_out,
+            "outliers": all_masks, "outlier_rounds": run.rounds, "n_outliers": n_out,
+            "prescreened": screened, "swaps": swaps, "blame_changes": run.blame_changes,
         })
         if not run.converged:
             notes.insert(0, f"the smoother did not converge: it stopped at the {run.stop} "
@@ -584,7 +905,7 @@ def solve_problem(problem: GraphProblem, config: SmootherConfig | None = None,
                          "assumed noise): the model (tree, axes), the noise levels V or the data are wrong, "
                          "or every start led to a poor local minimum")
         if n_out:
-            per_sensor = np.sum([mk.sum(axis=0) for mk in run.masks], axis=0)
+            per_sensor = np.sum([mk.sum(axis=0) for mk in all_masks], axis=0)
             worst = np.argsort(-per_sensor)[:3]
             snames = problem.model.sensor_names()
             names = ", ".join(f"{snames[s]} ({int(per_sensor[s])})" for s in worst if per_sensor[s])
@@ -623,6 +944,7 @@ class _Run:
         self.converged = False
         self.stop = ""
         self.rounds = 0
+        self.blame_changes = 0
         self.outliers_unsettled = False
 
     def _descend(self, Xp, w) -> None:
@@ -663,15 +985,80 @@ class _Run:
             self._descend(Xp, w)
             self.work = _without(self.base, self.masks, RobustLoss("cauchy", rule.huber_scale))
             self._descend(self.Xp, self.w)
+        settled = self._gaussian_rounds()
+        for _ in range(2):  # who takes the blame: a marker rather than the sensors it pulled off
+            masks, changed = reassign_blame(self.base, self.Xp, self.w, self.masks, rule)
+            self.blame_changes += changed
+            if not changed:
+                break
+            self.masks = masks
+            self.work = _without(self.base, masks, cfg.robust)
+            self._descend(self.Xp, self.w)
+            settled = self._gaussian_rounds()
+        settled = self._stretch_blame(settled)
+        self.outliers_unsettled = not settled
+
+    def _score(self) -> float:
+        """The truncated-quadratic objective of the current answer: ``F`` of the inliers plus
+        ``½ χ²_{n_s}(1 - tail)`` per sample left out (what an inlier at the gate costs)."""
+        from scipy.stats import chi2 as _chi2
+
+        m = self.base.model
+        rule = self.cfg.outliers
+        assert rule is not None
+        gate = _chi2.isf(rule.tail, np.diff(np.append(m.r_start, m.nR)))
+        return self.F + 0.5 * float(sum(np.sum(mk * gate[None, :]) for mk in self.masks))
+
+    def _stretch_blame(self, settled: bool) -> bool:
+        """Stretches of frames whose orientation sensors were flagged (a pose that followed a
+        label swap for a while): the alternative — those sensors kept, the frames' markers left
+        out — is solved too and kept if its truncated-quadratic objective (:meth:`_score`) is
+        lower. Frame-by-frame reassignment (:func:`reassign_blame`) cannot do this: inside such
+        a stretch every frame's neighbours follow the swap too."""
+        m = self.base.model
+        is_pos = np.array([m.sensor[s] == SensorType.POSITION for s in m.sensor_segments], dtype=bool)
+        if is_pos.all() or not is_pos.any():
+            return settled
+        alt, any_run = [], False
+        for mk in self.masks:
+            hit = (mk & ~is_pos[None, :]).any(axis=1)
+            # runs of at least 2 frames, a frame's gap of one bridged
+            run = hit.copy()
+            run[1:-1] |= hit[:-2] & hit[2:]
+            keep_run = run & (np.r_[False, run[:-1]] | np.r_[run[1:], False])
+            a = mk.copy()
+            if keep_run.any():
+                any_run = True
+                a[keep_run] = is_pos[None, :]
+            alt.append(a)
+        if not any_run:
+            return settled
+        saved = (self.work, self.masks, self.Xp, self.w, self.F, self.stop, self.converged, list(self.history))
+        score = self._score()
+        self.masks = alt
+        self.work = _without(self.base, alt, self.cfg.robust)
+        self._descend(self.Xp, self.w)
+        settled_alt = self._gaussian_rounds()
+        if self._score() < score:
+            self.blame_changes += 1
+            return settled_alt
+        self.work, self.masks, self.Xp, self.w, self.F, self.stop, self.converged, _ = saved
+        return settled
+
+    def _gaussian_rounds(self) -> bool:
+        """Gaussian descents without the samples failing the gate until that set stops
+        changing (at most ``max_rounds``); True when it settled."""
+        cfg, rule = self.cfg, self.cfg.outliers
+        assert rule is not None
         for _ in range(rule.max_rounds):
             new = detect_outliers(self.base, self.Xp, self.w, rule)
             self.rounds += 1
             if self.work.robust is cfg.robust and _same(new, self.masks):
-                return
+                return True
             self.masks = new
             self.work = _without(self.base, new, cfg.robust)
             self._descend(self.Xp, self.w)
-        self.outliers_unsettled = not _same(detect_outliers(self.base, self.Xp, self.w, rule), self.masks)
+        return _same(detect_outliers(self.base, self.Xp, self.w, rule), self.masks)
 
 
 def _same(a: list[np.ndarray], b: list[np.ndarray]) -> bool:
@@ -969,11 +1356,21 @@ def _finish(problem: GraphProblem, Xp, w, F, cfg: SmootherConfig, history, conve
 
 
 def smooth(model: KinematicModel, Y, priors: Priors, *, mode: int = 3,
-           config: SmootherConfig | None = None, X_init=None) -> SmootherResult:
+           config: SmootherConfig | None = None, X_init=None, noise: str | None = None) -> SmootherResult:
     """Batch-smooth one trial ``Y`` (T, nY): MAP of all frames and the constants, with standard
     errors from the marginal covariances. ``X_init`` (T, nX) optionally replaces the filter
-    initialisation."""
+    initialisation. ``noise="estimate"``: estimate ``V`` and ``R`` from the data first
+    (:func:`mocap_graph.noise.estimate_noise`, EM from ``priors``; docs/noise.md) and return the
+    smoother at the estimated noise, with the ``NoiseEstimate`` in ``result.info["noise"]``."""
     cfg = config or SmootherConfig()
+    if noise is not None:
+        if noise != "estimate" or X_init is not None:
+            raise OptionError(f"noise must be None or 'estimate' (without X_init), got {noise!r}")
+        from ..noise import estimate_noise
+
+        est = estimate_noise(model, [Y], priors, mode=mode, config=cfg)
+        est.result.info["noise"] = est
+        return est.result
     problem = GraphProblem.create(model, [Y], priors, mode=mode, robust=cfg.robust,
                                   rotations=cfg.rotations)
     return solve_problem(problem, cfg, None if X_init is None else [np.asarray(X_init, float)])
