@@ -35,6 +35,8 @@ from .model import JointType as JointType
 from .model import KinematicModel as KinematicModel
 from .model import Segment as Segment
 from .model import SensorType as SensorType
+from .noise import NoiseEstimate as NoiseEstimate
+from .noise import estimate_noise as estimate_noise
 from .observability import CalibrationPosture as CalibrationPosture
 from .observability import ExtraMarker as ExtraMarker
 from .observability import ExtraOrientationSensor as ExtraOrientationSensor

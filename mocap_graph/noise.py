@@ -67,14 +67,18 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from ._threads import single_threaded_blas
-from .errors import MocapGraphWarning, OptionError
+from .errors import MocapGraphError, MocapGraphWarning, OptionError
 from .graph.factors import GraphProblem
 from .graph.marginals import chain_lag_covariances, upper_covariance
 from .graph.smoother import CHUNK, SmootherConfig, SmootherResult, detect_outliers, solve_linear, solve_problem
-from .model import KinematicModel, SensorType
+from .kinematics import quat_multiply
+from .manifold import rotation_triplets, state_retract
+from .model import Category, JointType, KinematicModel, SensorType
 from .priors import Priors, check_priors
+from .residuals import evaluate_residuals
+from .simulate import Simulation
 
-__all__ = ["NoiseEstimate", "estimate_noise"]
+__all__ = ["NoiseEstimate", "estimate_noise", "simulate_noise_model"]
 
 #: Smallest variance the M-step returns, relative to the starting one (a sensor that fits
 #: perfectly would otherwise drive its variance, and the likelihood, to infinity).
@@ -315,6 +319,15 @@ class _Layout:
         return np.array(gv + gr)
 
 
+def _vec(th: _Theta) -> np.ndarray:
+    return np.concatenate([th.uV, th.uR, th.x0p, np.log(th.s0p)])
+
+
+def _unvec(u: np.ndarray, lay: _Layout) -> _Theta:
+    a, b, n = len(lay.v_rows), len(lay.r_groups), lay.p_idx.size
+    return _Theta(u[:a].copy(), u[a:a + b].copy(), u[a + b:a + b + n].copy(), np.exp(u[a + b + n:]))
+
+
 def _mask_outliers(model: KinematicModel, Ys: list[np.ndarray], masks: list[np.ndarray]) -> list[np.ndarray]:
     out = []
     for Y, mk in zip(Ys, masks):
@@ -343,7 +356,7 @@ def _check_options(per: str, drift: str, max_iterations, tol, uncertainty: str, 
 def estimate_noise(model: KinematicModel, Ys, priors: Priors, *, per: str = "sensor", drift: str = "entry",
                    estimate_x0: bool = False, max_iterations: int = 100, tol: float = 1e-5,
                    mode: int = 3, config: SmootherConfig | None = None, uncertainty: str = "curvature",
-                   max_halvings: int = 6, outlier_rounds: int = 3) -> NoiseEstimate:
+                   max_halvings: int = 6, outlier_rounds: int = 3, accelerate: bool = True) -> NoiseEstimate:
     """Estimate ``V`` (per sensor or per residual row) and ``R`` (per time-varying entry or per
     joint) by EM on the batch smoother (module docstring for the equations).
 
@@ -355,7 +368,8 @@ def estimate_noise(model: KinematicModel, Ys, priors: Priors, *, per: str = "sen
     ``outliers`` rule decides the samples left out of the V update; ``robust`` losses are not
     used during EM); ``uncertainty``: ``"curvature"`` (one extra E-step per parameter) or
     ``"none"``; ``max_halvings``: of the safeguarded M-step; ``outlier_rounds``: EM runs at
-    most this many times as the outlier set settles. Returns a :class:`NoiseEstimate`.
+    most this many times as the outlier set settles; ``accelerate``: SQUAREM extrapolation
+    (every accepted point still raises ``log p(Y)``; False is plain EM). Returns a :class:`NoiseEstimate`.
     """
     _check_options(per, drift, max_iterations, tol, uncertainty, outlier_rounds)
     cfg = config or SmootherConfig()
@@ -388,9 +402,10 @@ def estimate_noise(model: KinematicModel, Ys, priors: Priors, *, per: str = "sen
     rounds: list[int] = []
     halvings: list[int] = []
     seconds: list[float] = []
+    steps: list[str] = []
     converged = False
     stalled = False
-    st = None
+    st: _Stats | None = None
     for rnd in range(outlier_rounds):
         Y_use = _mask_outliers(model, Ys, masks)
         t0 = time.perf_counter()
@@ -401,37 +416,83 @@ def estimate_noise(model: KinematicModel, Ys, priors: Priors, *, per: str = "sen
         history.append(st.loglik)
         rounds.append(rnd)
         halvings.append(0)
+        steps.append("start")
         converged = False
-        for _ in range(max_iterations):
-            t0 = time.perf_counter()
-            target = lay.m_step(st, th, floor, estimate_x0)
-            alpha, accepted = 1.0, False
+        def em_step(th0: _Theta, st0: _Stats, X0) -> tuple[_Theta, _Stats, SmootherResult, int] | None:
+            """One safeguarded EM step from (th0, st0): (theta, stats, result, halvings) or None."""
+            target = lay.m_step(st0, th0, floor, estimate_x0)
+            u0, ut = _vec(th0), _vec(target)
+            alpha = 1.0
             for h in range(max_halvings + 1):
-                cand = _Theta(th.uV + alpha * (target.uV - th.uV), th.uR + alpha * (target.uR - th.uR),
-                              th.x0p + alpha * (target.x0p - th.x0p),
-                              np.exp(np.log(th.s0p) + alpha * (np.log(target.s0p) - np.log(th.s0p))))
-                res_c, st_c = solve(cand, Y_use, X_cur)
-                if st_c.loglik >= st.loglik:
-                    accepted = True
-                    break
+                cand = _unvec(u0 + alpha * (ut - u0), lay)
+                res_c, st_c = solve(cand, Y_use, X0)
+                if st_c.loglik >= st0.loglik:
+                    return cand, st_c, res_c, h
                 alpha *= 0.5
-            if not accepted:
-                stalled = True
-                converged = True  # no ascent along the EM direction: a stationary point
-                break
-            gain = st_c.loglik - st.loglik
-            th, st, res = cand, st_c, res_c
+            return None
+
+        def accept(th1: _Theta, st1: _Stats, res1: SmootherResult, h: int, kind: str, t0: float) -> float:
+            nonlocal th, st, res, X_cur
+            assert st is not None
+            gain = st1.loglik - st.loglik
+            th, st, res = th1, st1, res1
             X_cur = [e.X for e in res.estimates]
             history.append(st.loglik)
             rounds.append(rnd)
             halvings.append(h)
+            steps.append(kind)
             seconds.append(time.perf_counter() - t0)
             if cfg.verbose:
-                print(f"  EM iteration {len(history) - 1:3d}: log p(Y) {st.loglik:.10g} (+{gain:.3g}), "
+                print(f"  EM iteration {len(history) - 1:3d} ({kind}): log p(Y) {st.loglik:.10g} (+{gain:.3g}), "
                       f"{h} halvings, {seconds[-1]:.2f} s")
-            if gain <= tol * n_obs:
+            return gain
+
+        n_steps = 0
+        while n_steps < max_iterations:
+            # SQUAREM (Varadhan & Roland 2008, scheme S3) in the log-parameters: two EM steps
+            # θ1 = M(θ), θ2 = M(θ1), then the extrapolation θ - 2a r + a² v (r = θ1 - θ,
+            # v = θ2 - 2θ1 + θ, a = -|r|/|v| <= -1) stabilised by one more EM step; kept only if
+            # log p(Y) does not fall below that of θ2, else θ2 stands (plain EM).
+            t0 = time.perf_counter()
+            u_prev = _vec(th)
+            step = em_step(th, st, X_cur)
+            if step is None:
+                stalled = converged = True  # no ascent along the EM direction: a stationary point
+                break
+            g1 = accept(*step, "em", t0)
+            n_steps += 1
+            if g1 <= tol * n_obs:
                 converged = True
                 break
+            if not accelerate or n_steps >= max_iterations:
+                continue
+            t0 = time.perf_counter()
+            u1 = _vec(th)
+            step = em_step(th, st, X_cur)
+            if step is None:
+                stalled = converged = True
+                break
+            g2 = accept(*step, "em", t0)
+            n_steps += 1
+            if g2 <= tol * n_obs:
+                converged = True
+                break
+            u2 = _vec(th)
+            r, v = u1 - u_prev, u2 - 2 * u1 + u_prev
+            nv_ = float(np.linalg.norm(v))
+            if nv_ == 0.0 or n_steps >= max_iterations:
+                continue
+            a = min(-1.0, -float(np.linalg.norm(r)) / nv_)
+            t0 = time.perf_counter()
+            try:
+                cand = _unvec(u_prev - 2 * a * r + a * a * v, lay)
+                res_x, st_x = solve(cand, Y_use, X_cur)
+                step = em_step(cand, st_x, [e.X for e in res_x.estimates])
+            except (MocapGraphError, np.linalg.LinAlgError, FloatingPointError, ValueError):
+                step = None  # an extrapolation too far for the smoother: plain EM continues
+            if step is not None and step[1].loglik >= st.loglik:
+                accept(*step, f"squarem a={a:.3g}", t0)
+                n_steps += 1
         if cfg.outliers is None:
             break
         prob = GraphProblem.create(model, Ys, lay.priors_of(th), mode=mode, rotations=cfg.rotations)
@@ -494,7 +555,7 @@ def estimate_noise(model: KinematicModel, Ys, priors: Priors, *, per: str = "sen
     if cfg.warn:
         for msg in notes:
             warnings.warn(msg, MocapGraphWarning, stacklevel=2)
-    info = {"round": rounds, "halvings": halvings, "seconds": seconds, "em_seconds": t_em,
+    info = {"round": rounds, "halvings": halvings, "steps": steps, "seconds": seconds, "em_seconds": t_em,
             "stalled": stalled, "outliers": masks, "n_observed_rows": n_obs}
     return NoiseEstimate(sensor_std, drift_std, sensor_se, drift_se, uncertainty, est_priors, history,
                          final, standardized, converged, notes, info)
@@ -516,3 +577,55 @@ def _loose_sensors(model: KinematicModel, lay: _Layout, std_v: np.ndarray) -> li
                            f"({med:.3g}): a loose marker or a bad camera?")
     return out
 
+
+
+# ------------------------------------------------------------------ the model EM assumes
+def simulate_noise_model(model: KinematicModel, n_frames: int, *, x_first, drift_std, sensor_std,
+                         dt: float = 1.0, missing_fraction: float = 0.0,
+                         seed: int | np.random.Generator | None = None) -> Simulation:
+    """A trial drawn from exactly the model :func:`estimate_noise` fits, with known noise.
+
+    ``x_first`` (nX,): the first frame (constants stay there); ``drift_std`` (nX,): per-frame
+    Brownian std of each entry (ignored on constants): ``X_{k+1} = X_k ⊕ σ_d ∘ n_k`` (rotation
+    joints on SO(3): ``Exp(v_{k+1}) = Exp(v_k) Exp(δ)``, docs/rotations.md); ``sensor_std``
+    (n_sensors,): each sensor's noise std *in its residual's units*, so that the residual rows at
+    the true state are ``N(0, σ_s²)``: a marker ``y = p + σ n``, a quaternion sensor
+    ``y = q ⊗ [√(1 - |σ n|²), σ n]`` (its residual ``vec(conj(q) ⊗ y)`` is ``σ n``), a goniometer
+    ``y = θ + σ n``. ``missing_fraction``: samples removed at random."""
+    rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+    if n_frames < 1:
+        raise OptionError(f"n_frames must be >= 1, got {n_frames}")
+    x = np.asarray(x_first, float).ravel()
+    sd = np.asarray(drift_std, float).ravel()
+    ss = np.asarray(sensor_std, float).ravel()
+    for name, arr, n in (("x_first", x, model.nX), ("drift_std", sd, model.nX), ("sensor_std", ss, model.n_sensors)):
+        if arr.size != n:
+            raise OptionError(f"{name} has {arr.size} entries, expected {n}")
+    sd = np.where(model.state_type == Category.TIME_VARYING, sd, 0.0)
+    rot = rotation_triplets(np.arange(model.nX), model.x_start[model.joint == JointType.ROTATION])
+    steps = sd * rng.standard_normal((n_frames, model.nX))
+    X = np.empty((n_frames, model.nX))
+    X[0] = x
+    for k in range(1, n_frames):
+        X[k] = state_retract(X[k - 1], steps[k], rot)
+    dummy = np.zeros(model.nY)
+    for i, s in enumerate(model.sensor_segments):
+        if model.sensor[s] == SensorType.QUATERNION:
+            dummy[model.sensor_y_rows(i).start] = 1.0
+    Y0 = evaluate_residuals(model, np.broadcast_to(dummy, (n_frames, model.nY)), X, jacobian=False).prediction
+    Y = Y0.copy()
+    for i, s in enumerate(model.sensor_segments):
+        rows = model.sensor_y_rows(i)
+        st = SensorType(model.sensor[s])
+        if st == SensorType.QUATERNION:
+            n = ss[i] * rng.standard_normal((n_frames, 3))
+            w = np.sqrt(np.maximum(1.0 - np.sum(n**2, axis=1), 0.0))
+            Y[:, rows] = quat_multiply(Y0[:, rows], np.column_stack([w, n]))
+        else:
+            Y[:, rows] += ss[i] * rng.standard_normal(Y0[:, rows].shape)
+    if missing_fraction > 0:
+        if not (0 <= missing_fraction < 1):
+            raise OptionError(f"missing_fraction must be in [0, 1), got {missing_fraction}")
+        for i in range(model.n_sensors):
+            Y[rng.random(n_frames) < missing_fraction, model.sensor_y_rows(i)] = np.nan
+    return Simulation(model, X, Y, Y0, float(dt))
