@@ -83,13 +83,23 @@ class FilterConfig:
 
     def __post_init__(self) -> None:
         check_rotations(self.rotations)
+        for name in ("max_iter", "max_gated"):
+            v = getattr(self, name)
+            if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, np.integer)):
+                raise OptionError(f"FilterConfig.{name} must be an integer, got {v!r}")
+        for name in ("rel_tol", "min_step", "step_factor"):
+            v = getattr(self, name)
+            if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, float, np.integer, np.floating)) \
+                    or not np.isfinite(v):
+                raise OptionError(f"FilterConfig.{name} must be a finite number, got {v!r}")
         if self.max_iter < 1:
             raise OptionError(f"max_iter must be >= 1, got {self.max_iter}")
         if not (0 < self.step_factor < 1):
             raise OptionError(f"step_factor must be in (0, 1), got {self.step_factor}")
         if self.rel_tol < 0 or self.min_step <= 0:
             raise OptionError("rel_tol must be >= 0 and min_step > 0")
-        if self.gate is not None and not (isinstance(self.gate, (int, float)) and 0 < self.gate < 1):
+        if self.gate is not None and not (isinstance(self.gate, (int, float, np.integer, np.floating))
+                                          and not isinstance(self.gate, (bool, np.bool_)) and 0 < self.gate < 1):
             raise OptionError(f"gate must be a tail probability in (0, 1) or None, got {self.gate!r}")
         if not (isinstance(self.max_gated, (int, np.integer)) and self.max_gated >= 0):
             raise OptionError(f"max_gated must be an integer >= 0, got {self.max_gated!r}")

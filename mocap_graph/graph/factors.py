@@ -90,8 +90,11 @@ class RobustLoss:
     scale: float = 3.0
 
     def __post_init__(self) -> None:
-        if self.kind not in ("huber", "cauchy"):
+        if not isinstance(self.kind, str) or self.kind not in ("huber", "cauchy"):
             raise OptionError(f"robust loss kind must be 'huber' or 'cauchy', got {self.kind!r}")
+        if isinstance(self.scale, (bool, np.bool_)) or not isinstance(self.scale, (int, float, np.integer, np.floating)) \
+                or not np.isfinite(self.scale):
+            raise OptionError(f"robust loss scale must be a finite number, got {self.scale!r}")
         if self.scale <= 0:
             raise OptionError(f"robust loss scale must be positive, got {self.scale}")
 
