@@ -41,6 +41,7 @@ import numpy as np
 from .errors import DataNotFoundError, DataShapeError, FileFormatError, ModelError, MocapGraphWarning, OptionError
 from .io.trc import MarkerData
 from .model import Category, KinematicModel, SensorType
+from .initial_pose import marker_columns
 from .priors import Priors, check_priors, constant_kinds, physical_priors
 
 __all__ = ["ESTIMATE_CHOICES", "METHOD_CHOICES", "FitResult", "LoadedModel", "compare", "fit", "load_model",
@@ -271,14 +272,14 @@ class FitResult:
         return _MM.get(self.model.units, 1.0)
 
     def rms_per_marker_mm(self, trial: int | None = None) -> dict[str, float]:
-        """RMS of the 3D marker residual (observed frames) per marker, in mm, over the movement
-        trials (or trial ``trial``)."""
+        """RMS of the 3D marker residual (observed frames) per marker, in mm, over all trials
+        (static ones included) or trial ``trial``."""
         tr = self.trials if trial is None else [self.trials[trial]]
         mk = self.model.marker_names
         s2 = np.zeros(len(mk))
         n = np.zeros(len(mk))
         for t in tr:
-            r = np.asarray(t.estimate.residual, float)[:, :3 * len(mk)].reshape(r_shape(t), len(mk), 3)
+            r = np.asarray(t.estimate.residual, float)[:, marker_columns(t.estimate.model, residual=True)]
             d2 = np.sum(r ** 2, axis=2)
             ok = np.isfinite(d2)
             s2 += np.where(ok, d2, 0).sum(axis=0)
@@ -332,7 +333,10 @@ class FitResult:
         n_out = [int(np.count_nonzero(o)) for o in self.outliers]
         if any(n_out):
             mk = self.model.marker_names
-            counts = np.sum([np.asarray(o, bool)[:, :len(mk)].sum(axis=0) for o in self.outliers], axis=0)
+            from .initial_pose import _position_sensors
+
+            ps = _position_sensors(self.model.model)
+            counts = np.sum([np.asarray(o, bool)[:, ps].sum(axis=0) for o in self.outliers], axis=0)
             worst = [f"{mk[i]} ({int(counts[i])})" for i in np.argsort(-counts)[:5] if counts[i]]
             lines.append(f"  outliers flagged: {sum(n_out)} marker samples left out; most: {', '.join(worst)}")
         else:
@@ -385,7 +389,7 @@ class FitResult:
             units = {n: ("deg" if r else "m" if self.model.osim is not None else self.model.units)
                      for n, r in zip(names, rot)}
             paths.append(write_csv(out / f"{stem}_stderr.csv", [f"{n} [{units[n]}]" for n in names], se, time=time))
-            pred = np.asarray(t.estimate.prediction, float)[:, :3 * len(self.model.marker_names)]
+            pred = np.asarray(t.estimate.prediction, float)[:, marker_columns(self.model.model).ravel()]
             paths.append(write_trc(out / f"{stem}_markers.trc",
                                    MarkerData(tuple(self.model.marker_names), pred, t.data.rate, self.model.units, time)))
             e = t.estimate
@@ -411,10 +415,6 @@ class FitResult:
                        "state_names": np.array(m.state_names, dtype=str)})
         paths.append(write_npz(out / "fit.npz", **arrays))
         return paths
-
-
-def r_shape(t: TrialFit) -> int:
-    return int(np.asarray(t.estimate.residual).shape[0])
 
 
 def _write_calibration_csv(path: Path, res: FitResult, unit: list[str]) -> Path:
@@ -477,12 +477,12 @@ def _check_located(model: KinematicModel, Ys: list[np.ndarray], marker_names: Se
     """Every time-varying entry that moves a marker of the model must move one seen in some
     trial (else :class:`DataShapeError`); returns the (nX,) mask of the time-varying entries
     that move no marker of the model at all (they are unobservable whatever the data)."""
-    from .initial_pose import _children, marker_segments
+    from .initial_pose import _children, marker_columns, marker_segments
 
     msegs = marker_segments(model)
     seen = np.zeros(msegs.size, bool)
     for Y in Ys:
-        P = Y[:, :3 * msegs.size].reshape(Y.shape[0], msegs.size, 3)
+        P = Y[:, marker_columns(model)]
         seen |= np.all(np.isfinite(P), axis=2).any(axis=0)
     kids = _children(model)
     below_seen = np.zeros(model.n_segments, bool)
@@ -586,7 +586,15 @@ def fit(model: Any, trials: Any, *, static: Any = None, mapping: Any = None, met
     dt = 1.0 / datas[-1].rate
     if len(rates) > 1:
         notes.append(f"trials have different rates {rates} Hz; the motion prior uses {1 / dt:g} Hz")
-    Ys = [np.ascontiguousarray(d.Y) for d in datas]
+    cols = marker_columns(lm.model).ravel()
+    Ys = []
+    for d in datas:  # the model's measurement layout; sensors without data (orientation, goniometer) missing
+        Y = np.full((d.n_frames, lm.model.nY), np.nan)
+        Y[:, cols] = d.Y
+        Ys.append(Y)
+    if lm.model.nY != cols.size:
+        notes.append(f"the model's {lm.model.n_sensors - len(lm.marker_names)} non-marker sensors have no "
+                     "data in marker files: missing throughout")
     unmoved = _check_located(lm.model, Ys, lm.marker_names)
 
     # what is estimated
@@ -640,9 +648,13 @@ def fit(model: Any, trials: Any, *, static: Any = None, mapping: Any = None, met
 
     # initial pose from the first trial
     say("initial pose: rigid fit of the root markers, then the Gauss-Newton filter")
-    x_init, rf = initial_state(mk, pr, Ys[0])
-    notes.append(f"initial pose from {raw[0][1]} frame {rf.frame + 1}: root fitted to {rf.markers.size} "
-                 f"markers, RMS {rf.rms * _MM.get(lm.units, 1.0):.1f} mm")
+    try:
+        x_init, rf = initial_state(mk, pr, Ys[0])
+        notes.append(f"initial pose from {raw[0][1]} frame {rf.frame + 1}: root fitted to {rf.markers.size} "
+                     f"markers, RMS {rf.rms * _MM.get(lm.units, 1.0):.1f} mm")
+    except OptionError as exc:  # e.g. a segment-matrix model whose constants are all 0
+        x_init = pr.x0
+        notes.append(f"initial pose: no rigid fit of the root markers ({exc}); starting from x0")
     x0 = x_base.copy()
     tv = m0.state_type == Category.TIME_VARYING
     x0[tv] = x_init[tv]
@@ -723,7 +735,10 @@ def _filter_trials(model: KinematicModel, Ys: list[np.ndarray], pr: Priors, mode
     ci = model.constant_indices
     for Y in Ys:
         p_i = Priors(x_prev, S_prev, pr.R, pr.V)
-        xi, _ = initial_state(model, p_i, Y)
+        try:
+            xi, _ = initial_state(model, p_i, Y)
+        except OptionError:  # no rigid fit possible (see fit): the prior's mean
+            xi = pr.x0
         x_start = x_prev.copy()
         x_start[tv] = xi[tv]
         S = pr.S0.copy()

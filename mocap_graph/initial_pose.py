@@ -27,13 +27,27 @@ from .kinematics import forward_kinematics, quat_to_rotmat
 from .model import JointType, KinematicModel, SensorType
 from .priors import Priors
 
-__all__ = ["RootFit", "fit_root", "initial_state", "marker_segments", "root_body"]
+__all__ = ["RootFit", "fit_root", "initial_state", "marker_columns", "marker_segments", "root_body"]
 
 
 def marker_segments(model: KinematicModel) -> np.ndarray:
     """Segment index of each position sensor, in measurement order."""
     segs = np.asarray(model.sensor_segments, int)
     return segs[np.asarray(model.sensor, int)[segs] == SensorType.POSITION]
+
+
+def _position_sensors(model: KinematicModel) -> np.ndarray:
+    """Sensor indices (measurement order) of the position sensors."""
+    segs = np.asarray(model.sensor_segments, int)
+    return np.flatnonzero(np.asarray(model.sensor, int)[segs] == SensorType.POSITION)
+
+
+def marker_columns(model: KinematicModel, *, residual: bool = False) -> np.ndarray:
+    """(M, 3) the columns of ``Y`` (or, ``residual=True``, of the residual) holding each
+    position sensor's x, y, z, in measurement order (other sensors may sit in between)."""
+    start = model.r_start if residual else model.y_start
+    sens = _position_sensors(model)
+    return (np.asarray(start, int)[sens][:, None] + np.arange(3)[None, :]).astype(int)
 
 
 def _children(model: KinematicModel) -> list[list[int]]:
@@ -110,7 +124,7 @@ def fit_root(model: KinematicModel, x0, Y) -> RootFit:
     Y = np.asarray(Y, float)
     msegs = marker_segments(model)
     body, entries, own = root_body(model)
-    P = Y[:, :3 * msegs.size].reshape(Y.shape[0], msegs.size, 3)
+    P = Y[:, marker_columns(model)]
     seen = np.all(np.isfinite(P), axis=2)
     # root markers; if fewer than 3 are ever seen together, add the nearest descendants' markers
     use = list(own)

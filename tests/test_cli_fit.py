@@ -93,42 +93,53 @@ def test_compare_prints_filter_vs_smoother(data_dir, tmp_path):
     assert "filter vs smoother" in p.stdout and "knee_angle_r" in p.stdout and "SE smooth" in p.stdout
 
 
-def test_check_accepts_a_model_file(tmp_path):
+def test_check_accepts_a_model_file(capsys):
     models = ROOT / "mocap_graph" / "models"
     toml = sorted(models.glob("*.toml"))
     assert toml, "the package ships example model files"
-    p = _run(["check", toml[0]], cwd=tmp_path)
-    assert p.returncode == 0, p.stderr
-    assert "KinematicModel(" in p.stdout
+    assert main(["check", str(toml[0])]) == 0
+    assert "KinematicModel(" in capsys.readouterr().out
 
 
-def test_help_has_examples(tmp_path):
-    p = _run(["fit", "--help"], cwd=tmp_path)
-    assert p.returncode == 0
-    assert "examples:" in p.stdout and "--static" in p.stdout and "--estimate" in p.stdout
+def test_help_has_examples(capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["fit", "--help"])
+    assert e.value.code == 0
+    out = capsys.readouterr().out
+    assert "examples:" in out and "--static" in out and "--estimate" in out and "exit codes" in out
 
 
 # ------------------------------------------------------------------------------ bad input: exit 2
-def test_bad_input_is_one_error_line_and_exit_2(data_dir, tmp_path):
+def _bad_cases(data_dir, tmp_path):
     g = data_dir / "opensim_gait2354"
     model, walk = g / "subject01_simbody.osim", g / "subject01_walk1.trc"
     (tmp_path / "afile").write_text("x")
     bad_map = tmp_path / "map.csv"
     bad_map.write_text("NoSuchMarker,R.ASIS\n", encoding="utf-8")
-    cases = [
+    return [
         (["fit", model, tmp_path / "nope.trc"], "nope.trc"),
         (["fit", model, tmp_path / "afile"], "afile"),
         (["fit", tmp_path / "missing.osim", walk], "missing.osim"),
         (["fit", model, walk, "--out", tmp_path / "afile"], "afile"),
         (["fit", model, walk, "--map", bad_map], "NoSuchMarker"),
+        (["compare", model, tmp_path / "nope.c3d"], "nope.c3d"),
     ]
-    for args, name in cases:
+
+
+def _one_error_line(stderr: str, name: str) -> bool:
+    lines = [ln for ln in stderr.splitlines() if ln.strip()]
+    errors = [ln for ln in lines if ln.startswith("error:")]
+    return len(errors) == 1 and name in errors[0] and "Traceback" not in stderr
+
+
+def test_bad_input_is_one_error_line_and_exit_2(data_dir, tmp_path, capsys):
+    cases = _bad_cases(data_dir, tmp_path)
+    for args, name in cases:  # in process (each console-script start costs seconds)
+        assert main([str(a) for a in args]) == 2, args
+        assert _one_error_line(capsys.readouterr().err, name), args
+    for args, name in (cases[0], cases[4]):  # and through the installed script
         p = _run(args, cwd=tmp_path, timeout=300)
-        assert p.returncode == 2, (args, p.stderr)
-        lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
-        errors = [ln for ln in lines if ln.startswith("error:")]
-        assert len(errors) == 1 and name in errors[0], p.stderr
-        assert "Traceback" not in p.stderr
+        assert p.returncode == 2 and _one_error_line(p.stderr, name), p.stderr
 
 
 def test_internal_error_is_exit_1_with_please_report(monkeypatch, capsys, tmp_path, data_dir):

@@ -220,3 +220,54 @@ def test_write_outputs_read_back_by_us_and_by_opensim(default_fit, tmp_path):
     npz = np.load(out / "fit.npz")
     np.testing.assert_array_equal(npz["trial1_X"], r.trials[1].estimate.X)
     np.testing.assert_array_equal(npz["constants_value"], r.W)
+
+
+# ------------------------------------------------------------------------------ a model built in Python
+def test_fit_a_kinematic_model_with_an_orientation_sensor(tmp_path):
+    """A model that is not an .osim: markers interleaved with an orientation sensor (no data in a
+    marker file: missing), known constants from the priors' x0, the hinge recovered, the .mot in
+    state names and degrees."""
+    from mocap_graph.kinematics import forward_kinematics
+    from mocap_graph.model import KinematicModel, Segment
+    from mocap_graph.priors import physical_priors
+
+    segs = [Segment("ground", None, "root"),
+            Segment("pelvis.t", "ground", "translation", category="time-varying"),
+            Segment("pelvis.r", "pelvis.t", "rotation", category="time-varying"),
+            Segment("m1", "pelvis.r", "translation", category="constant", sensor="position"),
+            Segment("imu", "pelvis.r", "translation", category="constant", sensor="quaternion"),
+            Segment("m2", "pelvis.r", "translation", category="constant", sensor="position"),
+            Segment("m3", "pelvis.r", "translation", category="constant", sensor="position"),
+            Segment("knee", "pelvis.r", "hinge", axis="z", category="time-varying"),
+            Segment("m4", "knee", "translation", category="constant", sensor="position"),
+            Segment("m5", "knee", "translation", category="constant", sensor="position")]
+    m = KinematicModel.from_segments(segs)
+    x0 = np.zeros(m.nX)
+    offsets = {"m1": [0.1, 0, 0], "m2": [0, 0.1, 0], "m3": [0, 0, 0.12], "m4": [0.3, -0.05, 0.02],
+               "m5": [0.25, 0.04, -0.03], "imu": [0, 0, 0]}
+    for name, v in offsets.items():
+        k = m.segment_index(name)
+        x0[m.x_start[k]:m.x_start[k] + 3] = v
+    T = 40
+    t = np.arange(T) / 100.0
+    X = np.tile(x0, (T, 1))
+    X[:, m.state_index("pelvis.t.offset.x")] = 0.5 + 0.3 * t
+    X[:, m.state_index("pelvis.r.rotvec.z")] = 0.2
+    X[:, m.state_index("knee.angle")] = 0.6 * np.sin(2 * np.pi * t)
+    k_m = [m.segment_index(n) for n in ("m1", "m2", "m3", "m4", "m5")]
+    P = forward_kinematics(m, X).p_world_segment[:, k_m]
+    data = MarkerData(("m5", "m1", "m2", "m3", "m4"), np.concatenate([P[:, 4:5], P[:, :4]], axis=1).reshape(T, -1),
+                      100.0, "m", t)
+    pr = physical_priors(m, 0.01, x0=x0)
+    r = fit(m, data, priors=pr, estimate="none")
+    assert any("non-marker sensors" in n for n in r.notes)
+    est = r.trials[0].estimate
+    err = est["knee.angle"] - X[:, m.state_index("knee.angle")]
+    se = est.stderr("knee.angle")
+    # noise-free data under a 10 mm noise model: the error is the prior's smoothing, within the
+    # standard errors the smoother reports (about 2 deg for markers 0.3 m from the joint)
+    assert np.all(np.abs(err) <= 3 * se) and np.max(np.abs(err)) < np.radians(3)
+    paths = r.write(tmp_path)
+    mot = read_mot(tmp_path / "trial1.mot")
+    np.testing.assert_allclose(mot.column("knee.angle"), np.degrees(est["knee.angle"]), atol=1e-9)
+    assert "pelvis.t.offset.x" in mot.names and len(paths) >= 7
