@@ -372,7 +372,7 @@ def test_fit_export_markers_and_opensim_ik(gait_fit, data_dir, tmp_path):
     r = gait_fit
     sub = _gait_files(data_dir)[0]
     imp = r.model.osim
-    out = export_osim(r, sub, tmp_path / "fit.osim")
+    out = export_osim(r, None, tmp_path / "fit.osim")  # the template: the .osim the fit loaded
     assert out.markers_moved  # the fit moved markers (estimate="markers")
     assert set(out.markers_moved) <= {imp.marker_names[i] for i in range(len(imp.marker_names))}
     walk = r.trials[-1]

@@ -221,13 +221,13 @@ def _socket(el: ET.Element, name: str) -> ET.Element | None:
 
 
 # ------------------------------------------------------------------------------ export
-def export_osim(result_or_model: Any, template: str | Path, path: str | Path, *, constants: Any = None,
+def export_osim(result_or_model: Any, template: str | Path | None, path: str | Path, *, constants: Any = None,
                 marker_set: str | Path | None = None) -> OsimExport:
     """Write the calibrated model as an ``.osim`` that OpenSim loads (module docstring).
 
     ``result_or_model``: a :class:`~mocap_graph.fit.FitResult` of an ``.osim`` model (its
     constants ``W``), or an :class:`~mocap_graph.io.OsimImport` (its ``x0``'s constants).
-    ``template``: the ``.osim`` the model was imported from. ``path``: the file to write
+    ``template``: the ``.osim`` the model was imported from (None: the import's ``source``). ``path``: the file to write
     (atomically). ``constants``: overrides the constants, (n_constants,) in
     ``model.constant_indices`` order or a full state (nX,), in the model's length unit.
     ``marker_set``: the marker-set XML the model's markers came from; by default the template's
@@ -244,7 +244,7 @@ def export_osim(result_or_model: Any, template: str | Path, path: str | Path, *,
     constant is not finite.
     """
     imp, x, what = _source_state(result_or_model, constants)
-    template, path = Path(template), Path(path)
+    template, path = Path(imp.source if template is None else template), Path(path)
     ms_path = Path(marker_set) if marker_set is not None else None
     tm, ms_path = _import_template(imp, template, ms_path, what)
     m = imp.model
