@@ -1,0 +1,211 @@
+"""EM noise estimation (issue 14): wall time per EM iteration against one smoother solve, and
+the withheld-marker error before and after, in one run.
+
+    python bench/bench_noise.py [--hand-frames 1000] [--synthetic-frames 10000]
+                                [--synthetic-model arm|hand] [--out bench/results/noise.json]
+
+**Hand recording** (``seed/hand_data.mat``, 21 markers, 66 Hz as in the toolbox's example): 10%
+of the marker samples withheld at random (:func:`mocap_graph.validation.withhold`, seed 0); on
+the rest, the default smoother at the original's settings (dt 1/66, datS [10, 50], datR [0, 50],
+datV 1, ratio 1) — timed: that is "one smoother solve" — and :func:`mocap_graph.estimate_noise`
+from the same settings (timed, per EM iteration: ``info["seconds"]``, each a warm-started
+smoother solve plus the E-step). Reported: the estimated per-marker std and per-entry drift, the
+withheld-marker RMS / median before (original settings), after (estimated noise) and at ratio 50
+(the setting the issue found by hand).
+
+**Synthetic trial** (``--synthetic-frames``, default 10 000): the 3-link arm (or the five-finger
+hand) driven by the model's own random walk (:func:`mocap_graph.noise.simulate_noise_model`)
+with known noise; same timings, and the estimated / true std ratios.
+
+**Recovery study** (``--study N``, with ``--study-model`` and ``--study-frames``): N seeds of the
+synthetic family; per seed the estimated / true std of every marker and drift entry, the
+95%-interval coverage of the time-varying entries, whether ``log p(Y)`` ever fell within an
+outlier round; the medians over seeds against the acceptance (markers within 10%, drift within
+25%, coverage 0.93-0.97).
+
+Prints a table and writes JSON (settings, machine, rows, total_seconds).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+import mocap_graph as mg  # noqa: E402
+from mocap_graph.errors import MocapGraphWarning  # noqa: E402
+from mocap_graph.noise import estimate_noise, simulate_noise_model  # noqa: E402
+from mocap_graph.validation import prediction_errors, withhold  # noqa: E402
+
+
+def _timed(f):
+    t = time.perf_counter()
+    out = f()
+    return out, time.perf_counter() - t
+
+
+def _em_row(name: str, est, t_em: float, t_solve: float) -> dict:
+    per_it = est.info["seconds"][1:]
+    return {"problem": name, "em_seconds": t_em, "em_iterations": est.iterations,
+            "em_seconds_per_iteration": float(np.mean(per_it)) if per_it else float("nan"),
+            "smoother_seconds": t_solve,
+            "iteration_over_solve": (float(np.mean(per_it)) / t_solve) if per_it else float("nan"),
+            "converged": bool(est.converged), "log_likelihood": est.log_likelihood,
+            "halvings": est.info["halvings"], "steps": est.info["steps"]}
+
+
+def bench_hand(frames: int) -> dict:
+    from mocap_graph.data import load_mat
+
+    seg = load_mat("reference/ref_hand.mat")["segment"]
+    m = mg.KinematicModel.from_segment_matrix(seg)
+    Y = load_mat("seed/hand_data.mat")["data"].T[:frames]
+    Y_train, mask = withhold(m, Y, 0.10, seed=0)
+    original = mg.compressed_priors(m, 1 / 66, [10, 50], [0, 50], 1.0, 1.0)
+    ratio50 = mg.compressed_priors(m, 1 / 66, [10, 50], [0, 50], 1.0, 50.0)
+    mg.smooth(m, Y_train[:50], original)  # compile
+    before, t_solve = _timed(lambda: mg.smooth(m, Y_train, original))
+    at50 = mg.smooth(m, Y_train, ratio50)
+    est, t_em = _timed(lambda: estimate_noise(m, Y_train, original, uncertainty="curvature"))
+    row = _em_row(f"hand_recording_{Y.shape[0]}", est, t_em, t_solve)
+    errs = {k: prediction_errors(r.estimate, Y, mask).summary()
+            for k, r in (("original", before), ("ratio50", at50), ("estimated", est.result))}
+    row.update({"withheld": errs, "sensor_std": est.sensor_std, "sensor_std_se": est.sensor_std_se,
+                "drift_std": est.drift_std, "drift_std_se": est.drift_std_se,
+                "standardized": est.standardized, "warnings": est.warnings})
+    return row
+
+
+def synthetic(model_name: str, frames: int, seed: int = 0):
+    rng = np.random.default_rng(seed)
+    if model_name == "arm":
+        arm = mg.three_link_arm()
+        m = arm.model
+        rates = {"base": 0.3, "shoulder": 0.02, "upper_arm": 0.1, "forearm": 0.01}
+        drift = np.array([rates[n.split(".")[0]] if m.state_type[i] == 1 else 0.0 for i, n in enumerate(m.state_names)])
+        std = {"upper_marker": 2.0, "hand_marker": 0.5, "upper_imu": 0.01, "hand_imu": 0.02}
+        ss = np.array([std[n] for n in m.sensor_names()])
+        x_first = arm.x_true_base
+        x0 = x_first.copy()
+        c = m.constant_indices
+        x0[c] += 0.3 * np.sqrt(np.diag(arm.priors().S0))[c] * rng.standard_normal(c.size)
+        pr = arm.priors(x0=x0)
+    else:
+        hand = mg.five_finger_hand()
+        m = hand.model
+        drift = np.zeros(m.nX)
+        for i, n in enumerate(m.state_names):
+            if m.state_type[i] != 1:
+                continue
+            drift[i] = (0.5 if n.startswith("hand_position") else 0.005 if n.startswith("hand.")
+                        else 0.002 if (".abduction" in n or "dip" in n or "_ip" in n) else 0.02)
+        ss = np.exp(rng.uniform(np.log(0.5), np.log(5.0), m.n_sensors))
+        x_first = hand.x_base
+        x0 = np.zeros(m.nX)
+        c = m.constant_indices
+        x0[c] = hand.x_base[c] + np.where(m.state_spatial[c] == 2, np.deg2rad(3.0), 3.0) * rng.standard_normal(c.size)
+        pr = hand.priors(1.0, x0=x0)
+    sim = simulate_noise_model(m, frames, x_first=x_first, drift_std=drift, sensor_std=ss, seed=rng)
+    return m, sim, drift, ss, pr
+
+
+def bench_synthetic(model_name: str, frames: int) -> dict:
+    m, sim, drift, ss, pr = synthetic(model_name, frames)
+    mg.smooth(m, sim.Y[:50], pr)  # compile
+    _, t_solve = _timed(lambda: mg.smooth(m, sim.Y, pr))
+    est, t_em = _timed(lambda: estimate_noise(m, sim.Y, pr, uncertainty="none"))
+    row = _em_row(f"{model_name}_synthetic_{frames}", est, t_em, t_solve)
+    p = est.result.problem.p_idx
+    row["sensor_ratio"] = {n: est.sensor_std[n] / s for n, s in zip(m.sensor_names(), ss)}
+    row["drift_ratio"] = {m.state_names[i]: est.drift_std[m.state_names[i]] / drift[i] for i in p}
+    e = est.result.estimate
+    z = (e.X[:, p] - sim.X_true[:, p]) / e.Err[:, p]
+    row["coverage95"] = float(np.mean(np.abs(z) < 1.959964))
+    return row
+
+
+def study(model_name: str, frames: int, n_seeds: int) -> dict:
+    per_seed = []
+    for seed in range(n_seeds):
+        m, sim, drift, ss, pr = synthetic(model_name, frames, seed)
+        t = time.perf_counter()
+        est = estimate_noise(m, sim.Y, pr, uncertainty="none")
+        p = est.result.problem.p_idx
+        e = est.result.estimate
+        z = (e.X[:, p] - sim.X_true[:, p]) / e.Err[:, p]
+        L, rnd = np.array(est.log_likelihood), np.array(est.info["round"])
+        falls = any(np.any(np.diff(L[rnd == r]) < 0) for r in np.unique(rnd))
+        per_seed.append({"seed": seed, "seconds": time.perf_counter() - t, "iterations": est.iterations,
+                         "sensor_ratio": [est.sensor_std[n] / s for n, s in zip(m.sensor_names(), ss)],
+                         "drift_ratio": [est.drift_std[m.state_names[i]] / drift[i] for i in p],
+                         "coverage95": float(np.mean(np.abs(z) < 1.959964)), "likelihood_fell": bool(falls)})
+        print(f"  seed {seed}: {per_seed[-1]['seconds']:.1f} s, {est.iterations} iterations, coverage "
+              f"{per_seed[-1]['coverage95']:.3f}", flush=True)
+    v = np.median([r["sensor_ratio"] for r in per_seed], axis=0)
+    d = np.median([r["drift_ratio"] for r in per_seed], axis=0)
+    cov = float(np.mean([r["coverage95"] for r in per_seed]))
+    return {"problem": f"study_{model_name}_{frames}x{n_seeds}", "per_seed": per_seed,
+            "median_sensor_ratio": v.tolist(), "median_drift_ratio": d.tolist(), "coverage95": cov,
+            "acceptance": {"markers_within_10pct": bool(np.all(np.abs(v - 1) < 0.10)),
+                           "drift_within_25pct": bool(np.all(np.abs(d - 1) < 0.25)),
+                           "coverage_in_0.93_0.97": bool(0.93 <= cov <= 0.97),
+                           "likelihood_never_fell": not any(r["likelihood_fell"] for r in per_seed)}}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--hand-frames", type=int, default=1000)
+    ap.add_argument("--synthetic-frames", type=int, default=10000)
+    ap.add_argument("--synthetic-model", choices=("arm", "hand"), default="arm")
+    ap.add_argument("--skip-hand", action="store_true")
+    ap.add_argument("--study", type=int, default=0, help="seeds of the recovery study (0: none)")
+    ap.add_argument("--study-model", choices=("arm", "hand"), default="arm")
+    ap.add_argument("--study-frames", type=int, default=1000)
+    ap.add_argument("--out", default=str(Path(__file__).resolve().parent / "results" / "noise.json"))
+    args = ap.parse_args(argv)
+    from run import machine
+
+    warnings.simplefilter("ignore", MocapGraphWarning)
+    t0 = time.perf_counter()
+    rows = []
+    if not args.skip_hand:
+        rows.append(bench_hand(args.hand_frames))
+    if args.synthetic_frames:
+        rows.append(bench_synthetic(args.synthetic_model, args.synthetic_frames))
+    studies = [study(args.study_model, args.study_frames, args.study)] if args.study else []
+    print(f"{'problem':<26} {'solve s':>8} {'EM s':>8} {'iters':>6} {'s/iter':>7} {'iter/solve':>10} conv")
+    for r in rows:
+        print(f"{r['problem']:<26} {r['smoother_seconds']:>8.2f} {r['em_seconds']:>8.1f} {r['em_iterations']:>6d} "
+              f"{r['em_seconds_per_iteration']:>7.2f} {r['iteration_over_solve']:>10.2f} {r['converged']}")
+        if "withheld" in r:
+            for k, s in r["withheld"].items():
+                print(f"  withheld markers, {k:<10}: RMS {s['rms']:.3f} mm, median {s['median']:.3f} mm (n={int(s['n'])})")
+            print("  estimated marker std (mm): " + ", ".join(f"{n} {v:.2f}±{r['sensor_std_se'][n]:.2f}"
+                                                           for n, v in r["sensor_std"].items()))
+        if "sensor_ratio" in r:
+            print("  estimated / true std: markers " + ", ".join(f"{v:.3f}" for v in r["sensor_ratio"].values())
+                  + "; drift " + ", ".join(f"{v:.2f}" for v in r["drift_ratio"].values())
+                  + f"; 95% coverage {r['coverage95']:.3f}")
+    for r in studies:
+        print(f"{r['problem']}: median estimated / true std, markers "
+              + ", ".join(f"{v:.3f}" for v in r["median_sensor_ratio"]) + "; drift "
+              + ", ".join(f"{v:.2f}" for v in r["median_drift_ratio"]) + f"; coverage {r['coverage95']:.3f}")
+        print("  acceptance: " + ", ".join(f"{k} {'yes' if v else 'NO'}" for k, v in r["acceptance"].items()))
+    report = {"settings": vars(args), "machine": machine(), "rows": rows + studies,
+              "total_seconds": time.perf_counter() - t0}
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(json.dumps(report, indent=1, default=float))
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
