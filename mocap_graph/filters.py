@@ -130,7 +130,7 @@ def _quad(a, M):
 
 @njit(cache=True)
 def _filter_kernel(Y, t0, t1, Rn, V, block, zero_cols, parent, joint, axis, x_start, x_end,
-                   col_of, col_end, sens_seg, sens_type, y_start, r_start, ekf, max_iter, rel_tol,
+                   cpl, cpl_tab, col_of, col_end, sens_seg, sens_type, y_start, r_start, ekf, max_iter, rel_tol,
                    min_step, step_factor, rot_b, gate, gate_median, max_gated, x_state, S_state,
                    gated_run, recent, n_recent, X, Err, Res, Pred, Cost, Iters, Obs, Gated):
     """The per-frame loop. The algebra (prior, Hessian, inverses) lives on the state entries
@@ -187,8 +187,8 @@ def _filter_kernel(Y, t0, t1, Rn, V, block, zero_cols, parent, joint, axis, x_st
         Pinv = 0.5 * (Pinv + Pinv.T)
         xt = x_prev.copy()
         xt_b = xt[block]
-        _residual_into(y, xt, parent, joint, axis, x_start, x_end, col_of, col_end, sens_seg,
-                       sens_type, y_start, r_start, True, r, pred, J, p, q, Rw, Jp, Jw)
+        _residual_into(y, xt, parent, joint, axis, x_start, x_end, cpl, cpl_tab, col_of, col_end,
+                       sens_seg, sens_type, y_start, r_start, True, r, pred, J, p, q, Rw, Jp, Jw)
         obs = ~np.isnan(r)
         if gating:
             _gate_sensors(r, J, P, V, obs, r_start, zero_cols, gate, gate_median, max_gated, gated_run,
@@ -213,8 +213,8 @@ def _filter_kernel(Y, t0, t1, Rn, V, block, zero_cols, parent, joint, axis, x_st
                 x[block] = xt_b - S @ (JtV @ ro)
             else:  # at x̃ the prior's D is the identity: the same step, applied by retraction
                 x[block] = _nb_state_retract(xt_b, -(S @ (JtV @ ro)), rot_b)
-            _residual_into(y, x, parent, joint, axis, x_start, x_end, col_of, col_end, sens_seg,
-                           sens_type, y_start, r_start, False, r, pred, J, p, q, Rw, Jp, Jw)
+            _residual_into(y, x, parent, joint, axis, x_start, x_end, cpl, cpl_tab, col_of,
+                           col_end, sens_seg, sens_type, y_start, r_start, False, r, pred, J, p, q, Rw, Jp, Jw)
             ro = r[idx].copy()
             if nrot == 0:
                 d = x[block] - xt_b
@@ -247,7 +247,7 @@ def _filter_kernel(Y, t0, t1, Rn, V, block, zero_cols, parent, joint, axis, x_st
                         xn[block] = x[block] + s * dx
                     else:
                         xn[block] = _nb_state_retract(x[block], s * dx, rot_b)
-                    _residual_into(y, xn, parent, joint, axis, x_start, x_end, col_of,
+                    _residual_into(y, xn, parent, joint, axis, x_start, x_end, cpl, cpl_tab, col_of,
                                    col_end, sens_seg, sens_type, y_start, r_start, False, r, pred,
                                    J, p, q, Rw, Jp, Jw)
                     fresh = False
@@ -266,8 +266,8 @@ def _filter_kernel(Y, t0, t1, Rn, V, block, zero_cols, parent, joint, axis, x_st
                 dec = c - cn
                 x = xn
                 c = cn
-                _residual_into(y, x, parent, joint, axis, x_start, x_end, col_of, col_end, sens_seg,
-                               sens_type, y_start, r_start, True, r, pred, J, p, q, Rw, Jp, Jw)
+                _residual_into(y, x, parent, joint, axis, x_start, x_end, cpl, cpl_tab, col_of,
+                               col_end, sens_seg, sens_type, y_start, r_start, True, r, pred, J, p, q, Rw, Jp, Jw)
                 fresh = True
                 Jo = _observed_block(J, idx, zero_cols)
                 ro = r[idx]
@@ -278,8 +278,8 @@ def _filter_kernel(Y, t0, t1, Rn, V, block, zero_cols, parent, joint, axis, x_st
             # Jacobian. A rejected trial step has overwritten r and pred: recompute them, without
             # a Jacobian (the seed recomputes everything; saves one Jacobian per frame).
             if not fresh:
-                _residual_into(y, x, parent, joint, axis, x_start, x_end, col_of, col_end,
-                               sens_seg, sens_type, y_start, r_start, False, r, pred, J, p, q, Rw,
+                _residual_into(y, x, parent, joint, axis, x_start, x_end, cpl, cpl_tab, col_of,
+                               col_end, sens_seg, sens_type, y_start, r_start, False, r, pred, J, p, q, Rw,
                                Jp, Jw)
             if nrot == 0:
                 H = Pinv + np.ascontiguousarray(Jo.T) @ Vinv @ Jo
@@ -623,8 +623,8 @@ def run_filter(model: KinematicModel, Y, priors: Priors, *, mode: int = 3, ekf: 
     with single_threaded_blas():
         X, Err_b, Res, Pred, Cost, S_b, Iters, Obs, Gated = _run_kernel(
             Y, pr.x0, pr.S0, block,
-            (pr.R, pr.V, block, zero_cols, k.parent, k.joint, k.axis, k.x_start, k.x_end, col_of,
-             col_end, k.sensor_segments, k.sensor_type, k.y_start, k.r_start, bool(ekf),
+            (pr.R, pr.V, block, zero_cols, k.parent, k.joint, k.axis, k.x_start, k.x_end, k.coupling,
+             k.coupling_table, col_of, col_end, k.sensor_segments, k.sensor_type, k.y_start, k.r_start, bool(ekf),
              int(cfg.max_iter), float(cfg.rel_tol), float(cfg.min_step), float(cfg.step_factor),
              rot_b, gate, gate_median, int(cfg.max_gated)))
     if block.size == model.nX:

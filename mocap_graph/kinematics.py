@@ -35,7 +35,7 @@ compiles for a few seconds, later runs load from the cache).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numba import njit
@@ -122,9 +122,71 @@ def _left_jacobian(v0, v1, v2, Jl):
     Jl[2, 1] = a * v0 + b * v1 * v2
 
 
+# --------------------------------------------------------------------------- coupled entries
+@njit(cache=True, inline="always")
+def _piece_value(tab, first, n, u):
+    """(f(u), f'(u)) of the piecewise polynomial in rows ``first .. first+n-1`` of ``tab``
+    (row: ``lo, ref, c_0 .. c_d``; the last piece with ``lo <= u``, the first below it)."""
+    lo_i = first
+    hi_i = first + n - 1
+    # binary search for the last row with lo <= u
+    while lo_i < hi_i:
+        mid = (lo_i + hi_i + 1) // 2
+        if tab[mid, 0] <= u:
+            lo_i = mid
+        else:
+            hi_i = mid - 1
+    du = u - tab[lo_i, 1]
+    w = tab.shape[1]
+    f = 0.0
+    df = 0.0
+    for m in range(w - 1, 1, -1):
+        df = df * du + f
+        f = f * du + tab[lo_i, m]
+    return f, df
+
+
+@njit(cache=True)
+def _couple(x, coupling, coupling_table, xe, dep_of, slope):
+    """Effective state ``xe`` (nX,) = ``x`` with each dependent entry computed from its
+    independent one, in the order of ``coupling`` (rows ``dep, ind, root, ind_row, first, n``);
+    ``dep_of[e]`` = the coupling row of entry e (-1: free) and ``slope[c]`` = ∂xe[dep]/∂x[root]
+    (the chain rule down a chain of couplings). Header row ``first - 1`` of the table holds
+    ``in_scale, in_offset, out_scale, out_offset``."""
+    for i in range(x.size):
+        xe[i] = x[i]
+        dep_of[i] = -1
+    for c in range(coupling.shape[0]):
+        d = coupling[c, 0]
+        ind = coupling[c, 1]
+        up = coupling[c, 3]
+        first = coupling[c, 4]
+        h = first - 1
+        u = coupling_table[h, 0] * xe[ind] + coupling_table[h, 1]
+        f, df = _piece_value(coupling_table, first, coupling[c, 5], u)
+        xe[d] = coupling_table[h, 2] * f + coupling_table[h, 3]
+        g = coupling_table[h, 2] * df * coupling_table[h, 0]
+        if up >= 0:
+            g *= slope[up]
+        slope[c] = g
+        dep_of[d] = c
+
+
+@njit(cache=True, inline="always")
+def _column(e, col_of, dep_of, coupling, slope):
+    """(column, weight) that entry e's direct Jacobian term goes to: its own column with weight
+    1, or, for a dependent entry, its chain's free entry's column with weight ∂x_e/∂x_root."""
+    if dep_of.size > 0:
+        c = dep_of[e]
+        if c >= 0:
+            return col_of[coupling[c, 2]], slope[c]
+    return col_of[e], 1.0
+
+
 # --------------------------------------------------------------------------- the tree recursion
 @njit(cache=True)
-def _forward(x, parent, joint, axis, x_start, x_end, col_of, col_end, with_jac, p, q, R, Jp, Jw):
+def _forward(x, parent, joint, axis, x_start, x_end, coupling, coupling_table, col_of, col_end,
+             with_jac, p, q, R, Jp, Jw):
     """Fill p (N,3), q (N,4), R (N,3,3) and, if with_jac, Jp, Jw (N,3,nC) for one state x.
 
     Jacobian columns are those of :func:`column_map`: state entry i goes to column
@@ -138,8 +200,23 @@ def _forward(x, parent, joint, axis, x_start, x_end, col_of, col_end, with_jac, 
     filter in mode 1 on the whole-body model: 23 of 209) asks for those columns, and the
     column loops below shrink accordingly (the Jacobian of the whole-body model: 9x fewer
     columns to propagate).
+
+    Coupled entries (``coupling``, ``coupling_table``: :class:`KernelArrays`; zero rows for a
+    model without couplings): the pose uses each dependent entry's function of its independent
+    one, whatever ``x`` holds there, and its direct Jacobian term goes, times the chain's
+    slope, into the column of the chain's free entry (``x_end`` reaches that column).
     """
     n = parent.size
+    nc = coupling.shape[0]
+    if nc > 0:
+        xe = np.empty(x.size)
+        dep_of = np.empty(x.size, np.int64)
+        slope = np.empty(nc)
+        _couple(x, coupling, coupling_table, xe, dep_of, slope)
+    else:
+        xe = x
+        dep_of = np.empty(0, np.int64)
+        slope = np.empty(0)
     p[0, :] = 0.0
     q[0, :] = 0.0
     q[0, 0] = 1.0
@@ -159,13 +236,13 @@ def _forward(x, parent, joint, axis, x_start, x_end, col_of, col_end, with_jac, 
             u2 = 0.0
             if jt == 1:
                 ax = axis[k]
-                d = x[i0]
+                d = xe[i0]
                 u0 = R[a, 0, ax] * d
                 u1 = R[a, 1, ax] * d
                 u2 = R[a, 2, ax] * d
             else:
                 for j in range(3):
-                    t = x[i0 + j]
+                    t = xe[i0 + j]
                     u0 += R[a, 0, j] * t
                     u1 += R[a, 1, j] * t
                     u2 += R[a, 2, j] * t
@@ -191,25 +268,25 @@ def _forward(x, parent, joint, axis, x_start, x_end, col_of, col_end, with_jac, 
                         Jp[k, r_, c] = 0.0
                         Jw[k, r_, c] = 0.0
                 if jt == 1:
-                    c = col_of[i0]
+                    c, wt = _column(i0, col_of, dep_of, coupling, slope)
                     if c >= 0:
                         for r_ in range(3):
-                            Jp[k, r_, c] += R[a, r_, axis[k]]
+                            Jp[k, r_, c] += wt * R[a, r_, axis[k]]
                 else:
                     for j in range(3):
-                        c = col_of[i0 + j]
+                        c, wt = _column(i0 + j, col_of, dep_of, coupling, slope)
                         if c >= 0:
                             for r_ in range(3):
-                                Jp[k, r_, c] += R[a, r_, j]
+                                Jp[k, r_, c] += wt * R[a, r_, j]
         else:
             # rotational joint
             if jt == 3:
-                h = 0.5 * x[i0]
+                h = 0.5 * xe[i0]
                 dq = np.zeros(4)
                 dq[0] = np.cos(h)
                 dq[1 + axis[k]] = np.sin(h)
             else:
-                dq = _rotvec_quat(x[i0], x[i0 + 1], x[i0 + 2])
+                dq = _rotvec_quat(xe[i0], xe[i0 + 1], xe[i0 + 2])
             q[k, :] = _qmul(q[a], dq)
             _qrot(q[k], R[k])
             p[k, :] = p[a, :]
@@ -223,10 +300,10 @@ def _forward(x, parent, joint, axis, x_start, x_end, col_of, col_end, with_jac, 
                         Jp[k, r_, c] = 0.0
                         Jw[k, r_, c] = 0.0
                 if jt == 3:
-                    c = col_of[i0]
+                    c, wt = _column(i0, col_of, dep_of, coupling, slope)
                     if c >= 0:
                         for r_ in range(3):
-                            Jw[k, r_, c] += R[a, r_, axis[k]]
+                            Jw[k, r_, c] += wt * R[a, r_, axis[k]]
                 elif jt == 5:
                     # manifold rotation: q_k = q_a ⊗ Exp(v) ⊗ Exp(δ), ω = R_k δ at δ = 0
                     for j in range(3):
@@ -236,7 +313,7 @@ def _forward(x, parent, joint, axis, x_start, x_end, col_of, col_end, with_jac, 
                         for r_ in range(3):
                             Jw[k, r_, c] += R[k, r_, j]
                 else:
-                    _left_jacobian(x[i0], x[i0 + 1], x[i0 + 2], Jl)
+                    _left_jacobian(xe[i0], xe[i0 + 1], xe[i0 + 2], Jl)
                     for j in range(3):
                         c = col_of[i0 + j]
                         if c < 0:
@@ -250,7 +327,7 @@ def _forward(x, parent, joint, axis, x_start, x_end, col_of, col_end, with_jac, 
 
 
 @njit(cache=True)
-def _forward_batch(X, parent, joint, axis, x_start, x_end):
+def _forward_batch(X, parent, joint, axis, x_start, x_end, coupling, coupling_table):
     """Positions (T,N,3) and quaternions (T,N,4) for states X (T,nX); no Jacobians."""
     T = X.shape[0]
     n = parent.size
@@ -260,8 +337,8 @@ def _forward_batch(X, parent, joint, axis, x_start, x_end):
     dummy = np.zeros((n, 3, 0))
     col_of = np.arange(X.shape[1])
     for t in range(T):
-        _forward(X[t], parent, joint, axis, x_start, x_end, col_of, x_end, False, P[t], Q[t], R,
-                 dummy, dummy)
+        _forward(X[t], parent, joint, axis, x_start, x_end, coupling, coupling_table, col_of, x_end,
+                 False, P[t], Q[t], R, dummy, dummy)
     return P, Q
 
 
@@ -284,7 +361,8 @@ def forward_kinematics(model: KinematicModel, X) -> Pose:
     if X.ndim != 2 or X.shape[1] != model.nX:
         raise DataShapeError(f"states must have {model.nX} entries per frame (model nX), got shape {X.shape}")
     k = kernel_arrays(model)
-    P, Q = _forward_batch(np.ascontiguousarray(X), k.parent, k.joint, k.axis, k.x_start, k.x_end)
+    P, Q = _forward_batch(np.ascontiguousarray(X), k.parent, k.joint, k.axis, k.x_start, k.x_end,
+                          k.coupling, k.coupling_table)
     return Pose(P, Q)
 
 
@@ -303,6 +381,13 @@ class KernelArrays:
     r_start: np.ndarray
     nY: int
     nR: int
+    #: (nc, 6) int64, one row per coupling in evaluation order: dependent entry, independent
+    #: entry, the chain's free entry, the coupling row of the independent entry (-1: free),
+    #: first table row of its pieces, number of pieces
+    coupling: np.ndarray = field(default_factory=lambda: np.zeros((0, 6), np.int64))
+    #: (rows, 2 + d + 1) float64: per coupling a header row ``in_scale, in_offset, out_scale,
+    #: out_offset, 0...`` then its pieces ``lo, ref, c_0 .. c_d`` (zero-padded to the largest d)
+    coupling_table: np.ndarray = field(default_factory=lambda: np.zeros((0, 6)))
 
 
 _KERNEL_CACHE: dict[tuple[int, str], tuple[KinematicModel, KernelArrays]] = {}
@@ -332,11 +417,18 @@ def kernel_arrays(model: KinematicModel, rotations: str = "additive") -> KernelA
         return hit[1]
     i64 = lambda a: np.ascontiguousarray(np.asarray(a, dtype=np.int64))
     x_end = np.zeros(model.n_segments, dtype=np.int64)
+    coupling, table = _coupling_arrays(model)
+    seg_root_end = np.zeros(model.n_segments, dtype=np.int64)  # one past the roots of its dependents
+    seg_of = np.repeat(np.arange(model.n_segments), model.x_size)
+    for row in coupling:
+        s = seg_of[row[0]]
+        seg_root_end[s] = max(seg_root_end[s], row[2] + 1)
     for k in range(1, model.n_segments):
         # ancestors come first, so the largest column segment k depends on is its own last one;
-        # segments without parameters inherit their parent's extent.
+        # segments without parameters inherit their parent's extent; a coupled entry's effect
+        # goes into its free entry's column, which may come later.
         own = model.x_start[k] + model.x_size[k]
-        x_end[k] = max(own, x_end[model.parent[k]])
+        x_end[k] = max(own, x_end[model.parent[k]], seg_root_end[k])
     joint = i64(model.joint).copy()
     if rotations == "manifold":
         joint[joint == 4] = MANIFOLD_ROTATION
@@ -346,11 +438,40 @@ def kernel_arrays(model: KinematicModel, rotations: str = "additive") -> KernelA
         sensor_segments=i64(model.sensor_segments),
         sensor_type=i64(model.sensor[model.sensor_segments]) if model.n_sensors else np.zeros(0, np.int64),
         y_start=i64(model.y_start), r_start=i64(model.r_start), nY=model.nY, nR=model.nR,
+        coupling=coupling, coupling_table=table,
     )
     if len(_KERNEL_CACHE) > 64:
         _KERNEL_CACHE.clear()
     _KERNEL_CACHE[(id(model), rotations)] = (model, ka)
     return ka
+
+
+def _coupling_arrays(model: KinematicModel) -> tuple[np.ndarray, np.ndarray]:
+    """The kernels' ``coupling`` (nc, 6) and ``coupling_table`` arrays of ``model.couplings``."""
+    cs = model.couplings
+    width = 2 + max([c.function.coef.shape[1] for c in cs] + [4])
+    row_of = {int(c.dependent): k for k, c in enumerate(cs)}
+    coupling = np.zeros((len(cs), 6), np.int64)
+    rows: list[np.ndarray] = []
+    n_rows = 0
+    for k, c in enumerate(cs):
+        d, i = int(c.dependent), int(c.independent)
+        root = i
+        while root in row_of:
+            root = int(cs[row_of[root]].independent)
+        head = np.zeros(width)
+        head[:4] = c.in_scale, c.in_offset, c.out_scale, c.out_offset
+        rows.append(head[None, :])
+        f = c.function
+        pieces = np.zeros((f.lo.size, width))
+        pieces[:, 0] = f.lo
+        pieces[:, 1] = f.ref
+        pieces[:, 2:2 + f.coef.shape[1]] = f.coef
+        coupling[k] = d, i, root, row_of.get(i, -1), n_rows + 1, f.lo.size
+        rows.append(pieces)
+        n_rows += 1 + f.lo.size
+    table = np.ascontiguousarray(np.vstack(rows)) if rows else np.zeros((0, width))
+    return np.ascontiguousarray(coupling), table
 
 
 def column_map(model: KinematicModel, columns) -> tuple[np.ndarray, np.ndarray]:

@@ -32,8 +32,10 @@ __all__ = [
     "MODE_CONSTANT",
     "MODE_TIME_VARYING",
     "Category",
+    "Coupling",
     "JointType",
     "KinematicModel",
+    "PiecewisePolynomial",
     "Segment",
     "SensorType",
 ]
@@ -122,6 +124,106 @@ class Segment:
     sensor: SensorType | str | int = SensorType.NONE
 
 
+@dataclass(frozen=True, eq=False)
+class PiecewisePolynomial:
+    """A scalar function of one variable, polynomial on pieces (splines, polynomials, lines).
+
+    ``f(u) = Σ_m coef[i, m] (u - ref[i])^m`` on piece ``i``, the last piece with ``lo[i] <= u``
+    (piece 0 for ``u < lo[0]``; ``lo[0]`` may be ``-inf``). ``lo`` (n,) non-decreasing, ``ref``
+    (n,), ``coef`` (n, d + 1) ascending powers; all finite except ``lo[0]``. Extrapolation
+    beyond a table is whatever its end pieces say (OpenSim's splines: the end tangent lines).
+    ``f`` is smooth inside each piece; at a break it is as smooth as the table (C² for cubic
+    splines). The arrays are read-only copies.
+    """
+
+    lo: np.ndarray
+    ref: np.ndarray
+    coef: np.ndarray
+
+    def __post_init__(self) -> None:
+        lo = np.array(self.lo, dtype=float).ravel()
+        ref = np.array(self.ref, dtype=float).ravel()
+        coef = np.array(self.coef, dtype=float)
+        if coef.ndim == 1:
+            coef = coef[None, :]
+        n = lo.size
+        if n == 0 or ref.shape != (n,) or coef.ndim != 2 or coef.shape[0] != n or coef.shape[1] == 0:
+            raise ModelError(f"piecewise polynomial: lo (n,), ref (n,) and coef (n, d+1) must agree with "
+                             f"n >= 1; got shapes {lo.shape}, {ref.shape}, {coef.shape}")
+        if not (np.all(np.isfinite(lo[1:])) and np.all(np.isfinite(ref)) and np.all(np.isfinite(coef))
+                and not np.isnan(lo[0]) and lo[0] != np.inf):
+            raise ModelError("piecewise polynomial: breaks, reference points and coefficients must be "
+                             "finite (only the first break may be -inf)")
+        if np.any(np.diff(lo) < 0):
+            raise ModelError(f"piecewise polynomial: breaks must not decrease, got {lo.tolist()}"[:300])
+        for name, a in (("lo", lo), ("ref", ref), ("coef", coef)):
+            a.setflags(write=False)
+            object.__setattr__(self, name, a)
+
+    @classmethod
+    def polynomial(cls, coefficients_highest_first) -> PiecewisePolynomial:
+        """One piece ``Σ c_m u^m`` from coefficients in OpenSim's (and ``numpy.polyval``'s)
+        order, highest power first; ``[k, b]`` is the line ``k u + b``."""
+        c = np.array(coefficients_highest_first, dtype=float).ravel()[::-1]
+        return cls(np.array([-np.inf]), np.zeros(1), c if c.size else np.zeros(1))
+
+    @property
+    def degree(self) -> int:
+        return self.coef.shape[1] - 1
+
+    def piece(self, u) -> np.ndarray:
+        """Index of the piece holding each ``u``."""
+        return np.clip(np.searchsorted(self.lo, np.asarray(u, float), side="right") - 1, 0, self.lo.size - 1)
+
+    def __call__(self, u, derivative: int = 0) -> np.ndarray:
+        """``f(u)`` (or its ``derivative``-th derivative, 0, 1 or 2), broadcasting over ``u``."""
+        u = np.asarray(u, float)
+        i = self.piece(u)
+        du = u - self.ref[i]
+        c = self.coef[i]  # (..., d+1)
+        out = np.zeros(u.shape)
+        for m in range(self.coef.shape[1] - 1, derivative - 1, -1):
+            f = 1.0
+            for j in range(derivative):
+                f *= m - j
+            out = out * du + f * c[..., m]
+        return out
+
+
+@dataclass(frozen=True, eq=False)
+class Coupling:
+    """State entry ``dependent`` is a function of entry ``independent`` (not estimated):
+
+        x_d = out_scale · f(in_scale · x_i + in_offset) + out_offset
+
+    (``f`` a :class:`PiecewisePolynomial`; the affine maps take a state entry to the function's
+    own variable, e.g. OpenSim's coordinate in radians, and its value to the entry's units).
+    ``dependent`` / ``independent``: state entry names or 0-based indices; the dependent entry
+    is a slide, hinge or translation component, the independent a slide, hinge or translation
+    component (a scalar coordinate), and may itself be dependent (a chain, no cycles).
+    ``label`` says where the coupling comes from (e.g. the OpenSim joint and axis).
+    """
+
+    dependent: str | int
+    independent: str | int
+    function: PiecewisePolynomial
+    in_scale: float = 1.0
+    in_offset: float = 0.0
+    out_scale: float = 1.0
+    out_offset: float = 0.0
+    label: str = ""
+
+    def value(self, x_independent) -> np.ndarray:
+        """``x_d`` for values of the independent entry."""
+        u = self.in_scale * np.asarray(x_independent, float) + self.in_offset
+        return self.out_scale * self.function(u) + self.out_offset
+
+    def slope(self, x_independent) -> np.ndarray:
+        """``∂x_d/∂x_i = out_scale · f'(u) · in_scale``."""
+        u = self.in_scale * np.asarray(x_independent, float) + self.in_offset
+        return self.out_scale * self.function(u, 1) * self.in_scale
+
+
 def _coerce_enum(enum_type: type[IntEnum], value, what: str, name: str) -> IntEnum:
     if isinstance(value, enum_type):
         return value
@@ -169,12 +271,18 @@ class KinematicModel:
     #: (nX,) bool: entries that are known (fixed at ``priors.x0``, never estimated); all False
     #: unless set with :meth:`with_known`
     known: np.ndarray = field(default=None, repr=False)  # type: ignore[arg-type]
+    #: coupled entries (:class:`Coupling`, integer indices, in evaluation order): set with
+    #: :meth:`with_couplings`; their dependent entries are always :attr:`known`
+    couplings: tuple[Coupling, ...] = field(default=(), repr=False)
 
     def __post_init__(self) -> None:
         n = int(np.asarray(self.state_type).size)
         known = np.zeros(n, bool) if self.known is None else np.asarray(self.known, dtype=bool).ravel()
         if known.shape != (n,):
             raise ModelError(f"known must be an (nX,) = ({n},) bool mask, got shape {known.shape}")
+        for c in self.couplings:  # a dependent entry is computed, never estimated
+            known = known.copy()
+            known[int(c.dependent)] = True
         known = np.ascontiguousarray(known.copy())
         known.setflags(write=False)
         object.__setattr__(self, "known", known)
@@ -292,8 +400,106 @@ class KinematicModel:
         return dataclasses.replace(self, known=mask)
 
     def unknown(self) -> KinematicModel:
-        """The same model with no known entries."""
+        """The same model with no known entries (the dependent entries of couplings stay known)."""
         return self.with_known([])
+
+    # ---------------------------------------------------------------- coupled entries
+    @property
+    def coupled(self) -> np.ndarray:
+        """(nX,) bool: entries that are functions of another entry (:meth:`with_couplings`)."""
+        m = np.zeros(self.nX, bool)
+        for c in self.couplings:
+            m[int(c.dependent)] = True
+        return m
+
+    def with_couplings(self, couplings: Iterable[Coupling]) -> KinematicModel:
+        """The same model with these :class:`Coupling` s (previous couplings replaced).
+
+        A dependent entry is computed by every kernel from its independent entry before the
+        forward pass (``x_d = out_scale f(in_scale x_i + in_offset) + out_offset``), whatever the
+        state holds there; it is :attr:`known` (never estimated, standard error 0) and its
+        Jacobian column is zero: its effect ``∂x_d/∂x_i`` times the kinematic Jacobian of
+        ``x_d`` is added into the column of the first free entry of its chain
+        (``docs/model-format.md``, 'Coupled entries'). Dependent entries must be slide, hinge or
+        translation entries without a goniometer; independent entries slide, hinge or
+        translation entries; chains are allowed, cycles and a second coupling of the same
+        entry are errors naming the entries.
+        """
+        import dataclasses
+
+        cs = list(couplings)
+        resolved: list[Coupling] = []
+        dep_of: dict[int, int] = {}
+
+        def index(v, what: str, k: int) -> int:
+            if isinstance(v, (bool, np.bool_)):
+                raise ModelError(f"coupling {k}: {what} must be a state name or 0-based index, got {v!r}")
+            if isinstance(v, (int, np.integer)):
+                if not 0 <= int(v) < self.nX:
+                    raise ModelError(f"coupling {k}: {what} index {int(v)} is out of range 0..{self.nX - 1}")
+                return int(v)
+            if isinstance(v, str) and v in self.state_names:
+                return self.state_names.index(v)
+            raise ModelError(f"coupling {k}: {what} {v!r} is not a state entry of the model")
+
+        seg_of = np.repeat(np.arange(self.n_segments), self.x_size)
+        scalar = (JointType.SLIDE, JointType.HINGE, JointType.TRANSLATION)
+        for k, c in enumerate(cs):
+            if not isinstance(c, Coupling):
+                raise ModelError(f"coupling {k}: expected a Coupling, got {type(c).__name__}")
+            d = index(c.dependent, "dependent", k)
+            i = index(c.independent, "independent", k)
+            for what, e in (("dependent", d), ("independent", i)):
+                s = int(seg_of[e])
+                if self.joint[s] not in scalar:
+                    raise ModelError(f"coupling {k} ({c.label or self.state_names[d]}): {what} entry "
+                                     f"{self.state_names[e]!r} belongs to a {JointType(self.joint[s]).name.lower()} "
+                                     f"joint; only slide, hinge and translation entries can be coupled")
+            if self.sensor[seg_of[d]] == SensorType.GONIOMETER:
+                raise ModelError(f"coupling {k}: dependent entry {self.state_names[d]!r} carries a goniometer")
+            if d == i:
+                raise ModelError(f"coupling {k}: entry {self.state_names[d]!r} cannot depend on itself")
+            if d in dep_of:
+                raise ModelError(f"coupling {k}: entry {self.state_names[d]!r} is already the dependent of "
+                                 f"coupling {dep_of[d]}")
+            for name, v in (("in_scale", c.in_scale), ("in_offset", c.in_offset),
+                            ("out_scale", c.out_scale), ("out_offset", c.out_offset)):
+                if not np.isfinite(v):
+                    raise ModelError(f"coupling {k} ({self.state_names[d]!r}): {name} = {v} is not finite")
+            dep_of[d] = k
+            resolved.append(dataclasses.replace(c, dependent=d, independent=i,
+                                                in_scale=float(c.in_scale), in_offset=float(c.in_offset),
+                                                out_scale=float(c.out_scale), out_offset=float(c.out_offset)))
+        # evaluation order: an entry's independent is evaluated before it
+        order: list[int] = []
+        state = [0] * len(resolved)  # 0 new, 1 visiting, 2 done
+
+        def visit(k: int) -> None:
+            if state[k] == 2:
+                return
+            if state[k] == 1:
+                raise ModelError(f"couplings form a cycle through {self.state_names[int(resolved[k].dependent)]!r}")
+            state[k] = 1
+            up = dep_of.get(int(resolved[k].independent))
+            if up is not None:
+                visit(up)
+            state[k] = 2
+            order.append(k)
+
+        for k in range(len(resolved)):
+            visit(k)
+        return dataclasses.replace(self, couplings=tuple(resolved[k] for k in order),
+                                   known=self.known & ~self.coupled)
+
+    def apply_couplings(self, X) -> np.ndarray:
+        """A copy of states ``X`` (..., nX) with every dependent entry set to its function of its
+        independent entry (what the kernels use; estimators leave these entries at ``priors.x0``)."""
+        X = np.array(X, dtype=float)
+        if X.shape[-1:] != (self.nX,):
+            raise ModelError(f"states must have nX = {self.nX} entries in the last axis, got shape {X.shape}")
+        for c in self.couplings:
+            X[..., int(c.dependent)] = c.value(X[..., int(c.independent)])
+        return X
 
     def condition_on_known(self, C) -> np.ndarray:
         """A covariance (nX, nX) given that the known entries sit exactly at their mean.

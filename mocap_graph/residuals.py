@@ -39,15 +39,17 @@ __all__ = ["ResidualEvaluation", "check_measurements", "evaluate_residuals"]
 
 
 @njit(cache=True)
-def _residual_into(y, x, parent, joint, axis, x_start, x_end, col_of, col_end, sens_seg,
-                   sens_type, y_start, r_start, with_jac, r, pred, J, p, q, R, Jp, Jw):
+def _residual_into(y, x, parent, joint, axis, x_start, x_end, coupling, coupling_table, col_of,
+                   col_end, sens_seg, sens_type, y_start, r_start, with_jac, r, pred, J, p, q, R,
+                   Jp, Jw):
     """Residual r (nR), prediction pred (nY) and, if with_jac, J (nR, nC) for one frame.
 
     Jacobian columns as in :func:`.kinematics._forward` (``col_of``, ``col_end``; identity map
     for all nX columns). p, q, R, Jp, Jw are workspaces (N,3), (N,4), (N,3,3), (N,3,nC),
     (N,3,nC); Jp/Jw zero once. J is fully overwritten.
     """
-    _forward(x, parent, joint, axis, x_start, x_end, col_of, col_end, with_jac, p, q, R, Jp, Jw)
+    _forward(x, parent, joint, axis, x_start, x_end, coupling, coupling_table, col_of, col_end,
+             with_jac, p, q, R, Jp, Jw)
     nX = x.size
     if with_jac:
         J[:, :] = 0.0
@@ -117,8 +119,8 @@ def _residual_into(y, x, parent, joint, axis, x_start, x_end, col_of, col_end, s
 
 
 @njit(cache=True)
-def _residual_batch(Y, X, parent, joint, axis, x_start, x_end, sens_seg, sens_type, y_start,
-                    r_start, nR, with_jac):
+def _residual_batch(Y, X, parent, joint, axis, x_start, x_end, coupling, coupling_table, sens_seg,
+                    sens_type, y_start, r_start, nR, with_jac):
     """Residuals (T, nR), predictions (T, nY) and Jacobians (T, nR, nX) for every frame."""
     T = X.shape[0]
     nX = X.shape[1]
@@ -135,19 +137,19 @@ def _residual_batch(Y, X, parent, joint, axis, x_start, x_end, sens_seg, sens_ty
     col_of = np.arange(nX)  # all columns
     for t in range(T):
         if with_jac:
-            _residual_into(Y[t], X[t], parent, joint, axis, x_start, x_end, col_of, x_end,
-                           sens_seg, sens_type, y_start, r_start, True, rr[t], pp[t], JJ[t], p, q,
-                           R, Jp, Jw)
+            _residual_into(Y[t], X[t], parent, joint, axis, x_start, x_end, coupling,
+                           coupling_table, col_of, x_end, sens_seg, sens_type, y_start, r_start,
+                           True, rr[t], pp[t], JJ[t], p, q, R, Jp, Jw)
         else:
-            _residual_into(Y[t], X[t], parent, joint, axis, x_start, x_end, col_of, x_end,
-                           sens_seg, sens_type, y_start, r_start, False, rr[t], pp[t], Jdummy, p,
-                           q, R, Jp, Jw)
+            _residual_into(Y[t], X[t], parent, joint, axis, x_start, x_end, coupling,
+                           coupling_table, col_of, x_end, sens_seg, sens_type, y_start, r_start,
+                           False, rr[t], pp[t], Jdummy, p, q, R, Jp, Jw)
     return rr, pp, JJ
 
 
 @njit(cache=True)
-def _residual_batch_columns(Y, X, parent, joint, axis, x_start, x_end, sens_seg, sens_type,
-                            y_start, r_start, nR, col_of, col_end):
+def _residual_batch_columns(Y, X, parent, joint, axis, x_start, x_end, coupling, coupling_table,
+                            sens_seg, sens_type, y_start, r_start, nR, col_of, col_end):
     """Like :func:`_residual_batch` with Jacobians, but only for the columns of the column map
     ``col_of``, ``col_end`` (:func:`.kinematics.column_map`): (T, nR, nC) instead of
     (T, nR, nX). For estimators that need a few entries' derivatives (the whole-body model in
@@ -167,8 +169,9 @@ def _residual_batch_columns(Y, X, parent, joint, axis, x_start, x_end, sens_seg,
     Jp = np.zeros((n, 3, nC))
     Jw = np.zeros((n, 3, nC))
     for t in range(T):
-        _residual_into(Y[t], X[t], parent, joint, axis, x_start, x_end, col_of, col_end, sens_seg,
-                       sens_type, y_start, r_start, True, rr[t], pp[t], JJ[t], p, q, R, Jp, Jw)
+        _residual_into(Y[t], X[t], parent, joint, axis, x_start, x_end, coupling, coupling_table,
+                       col_of, col_end, sens_seg, sens_type, y_start, r_start, True, rr[t], pp[t],
+                       JJ[t], p, q, R, Jp, Jw)
     return rr, pp, JJ
 
 
@@ -322,6 +325,6 @@ def evaluate_residuals(model: KinematicModel, Y, X, *, jacobian: bool = True,
         raise DataShapeError(f"states have {X.shape[0]} frames, measurements {Y.shape[0]}")
     k = kernel_arrays(model, rotations)
     r, pred, J = _residual_batch(Y, X, k.parent, k.joint, k.axis, k.x_start, k.x_end,
-                                 k.sensor_segments, k.sensor_type, k.y_start, k.r_start,
-                                 k.nR, jacobian)
+                                 k.coupling, k.coupling_table, k.sensor_segments, k.sensor_type,
+                                 k.y_start, k.r_start, k.nR, jacobian)
     return ResidualEvaluation(r, pred, J if jacobian else None, ~np.isnan(r))

@@ -161,13 +161,19 @@ def _gait(data_dir, **kw):
 def test_gait_structure_and_names(data_dir):
     imp = _gait(data_dir, length_unit="mm")
     assert len(imp.coordinates) == 23 and len(imp.marker_names) == 39
-    assert imp.model.nP == 23 and imp.model.n_sensors == 39
+    # 23 estimated coordinates; the knees' 4 spline translations are coupled, time-varying entries
+    assert imp.model.free_time_varying_indices.size == 23 and imp.model.n_sensors == 39
+    assert imp.model.nP == 27 and len(imp.model.couplings) == 4
     c = imp.coordinate("hip_flexion_r")
     assert c.state_name == "femur_r.hip_flexion_r.angle" and c.rotational
     assert imp.model.state_names[c.state_index] == c.state_name
     assert imp.coordinate("pelvis_ty").scale == 1000.0 and not imp.coordinate("pelvis_ty").rotational
-    # the knee translation splines are frozen and documented
-    assert any("knee_r" in n and "frozen" in n for n in imp.notes)
+    # the knee translation splines are coupled entries, functions of the knee angle
+    knee = imp.coordinate("knee_angle_r").state_index
+    assert sorted(imp.model.state_names[c.dependent] for c in imp.model.couplings
+                  if c.independent == knee) == ["tibia_r.knee_r.translation1.length.x",
+                                                "tibia_r.knee_r.translation2.length.y"]
+    assert not any("frozen" in n for n in imp.notes)
     # default pelvis height 1.015 m -> x0 in mm
     assert imp.x0[imp.coordinate("pelvis_ty").state_index] == pytest.approx(1015.0)
     with pytest.raises(ModelError, match="NoSuchMarker"):
@@ -177,7 +183,7 @@ def test_gait_structure_and_names(data_dir):
 def test_gait_generic_model_with_separate_marker_set(data_dir):
     d = data_dir / "opensim_gait2354"
     imp = import_osim(d / "gait2354_simbody.osim", marker_set=d / "gait2354_Scale_MarkerSet.xml")
-    assert len(imp.marker_names) == 39 and imp.model.nP == 23
+    assert len(imp.marker_names) == 39 and imp.model.free_time_varying_indices.size == 23
     # the scaled subject is a scaled version of the generic model: same tree, other constants
     sub = _gait(data_dir)
     assert imp.model.state_names == sub.model.state_names
@@ -209,12 +215,11 @@ def test_gait_against_opensim_forward_kinematics(data_dir):
         ours = _markers(imp, imp.coordinates_to_state(list(vals), np.array([list(vals.values())])))[0]
         err = np.linalg.norm(ours - ref, axis=1)
         if knee_fixed:
-            # where the frozen knee translation is exact, the whole tree is exact
             assert err.max() < 1e-9
         else:
             worst_knee = max(worst_knee, err.max())
-    # with the knee flexed up to ~70 degrees the frozen spline costs about a centimetre
-    assert 1e-4 < worst_knee < 0.03
+    # the knee translation splines are coupled entries: exact with the knee flexed too
+    assert worst_knee < 1e-9
 
 
 def test_gait_end_to_end_against_opensim_ik(data_dir):
@@ -270,6 +275,7 @@ def test_biomod_matches_biorbd(data_dir, tmp_path):
     for _ in range(3):
         X = imp.x0.copy()
         X[imp.model.time_varying_indices] += rng.normal(0, 0.5, imp.model.nP)
+        X = imp.model.apply_couplings(X)  # bioMod has no couplings: the coupled entries are q's
         mk = np.array([m.to_array() for m in bm.markers(X[ex.q_state_indices])])
         np.testing.assert_allclose(mk, _markers(imp, X)[0], atol=1e-12)
 

@@ -376,12 +376,13 @@ class GraphProblem:
             # ones (e.g. 186 of the gait model's 209 entries in mode 1) are never computed
             col_of, col_end, pos_p, pos_w = self._columns
             r, pred, J = _residual_batch_columns(Y, X, k.parent, k.joint, k.axis, k.x_start,
-                                                 k.x_end, k.sensor_segments, k.sensor_type,
+                                                 k.x_end, k.coupling, k.coupling_table,
+                                                 k.sensor_segments, k.sensor_type,
                                                  k.y_start, k.r_start, k.nR, col_of, col_end)
         else:
             r, pred, J = _residual_batch(Y, X, k.parent, k.joint, k.axis, k.x_start, k.x_end,
-                                         k.sensor_segments, k.sensor_type, k.y_start, k.r_start,
-                                         k.nR, False)
+                                         k.coupling, k.coupling_table, k.sensor_segments,
+                                         k.sensor_type, k.y_start, k.r_start, k.nR, False)
         missing = np.isnan(r)
         r0 = np.where(missing, 0.0, r)
         if jacobian and missing.any():
@@ -635,8 +636,9 @@ def _observed_rows(model: KinematicModel, Y: np.ndarray) -> np.ndarray:
     X = np.tile(np.zeros(model.nX), (1, 1))
     # the NaN pattern of r depends on y only, so any finite state gives it
     X = np.ascontiguousarray(np.broadcast_to(X, (Y.shape[0], model.nX)))
-    r, _, _ = _residual_batch(Y, X, k.parent, k.joint, k.axis, k.x_start, k.x_end,
-                              k.sensor_segments, k.sensor_type, k.y_start, k.r_start, k.nR, False)
+    r, _, _ = _residual_batch(Y, X, k.parent, k.joint, k.axis, k.x_start, k.x_end, k.coupling,
+                              k.coupling_table, k.sensor_segments, k.sensor_type, k.y_start,
+                              k.r_start, k.nR, False)
     return ~np.isnan(r)
 
 

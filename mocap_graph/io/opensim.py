@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import math
 import re
+import warnings
 import xml.etree.ElementTree as ET
 from xml.parsers import expat
 from collections.abc import Callable, Sequence
@@ -51,8 +52,9 @@ import numpy as np
 from scipy.interpolate import CubicSpline
 from scipy.spatial.transform import Rotation
 
-from ..errors import DataNotFoundError, DataShapeError, FileFormatError, ModelError, OsimFormatError
-from ..model import KinematicModel, Segment
+from ..errors import (DataNotFoundError, DataShapeError, FileFormatError, MocapGraphWarning, ModelError,
+                      OsimFormatError)
+from ..model import Coupling, KinematicModel, PiecewisePolynomial, Segment
 
 __all__ = ["CoordinateMapping", "OsimFormatError", "OsimImport", "import_osim"]
 
@@ -171,6 +173,9 @@ class CoordinateMapping:
     rotational: bool
     locked: bool
     default: float
+    #: the coordinate is the dependent of a CoordinateCouplerConstraint: its entry is computed
+    #: from the independent coordinate's (not estimated; writing it has no effect)
+    coupled: bool = False
 
     def to_state(self, q: np.ndarray, in_degrees: bool = False) -> np.ndarray:
         q = np.asarray(q, float)
@@ -230,7 +235,8 @@ class OsimImport:
             c = self.coordinate(n)
             if c.state_index is not None:
                 X[:, c.state_index] = c.to_state(values[:, j], in_degrees)
-        return X
+        # coupled entries (knee translations, coupled coordinates) follow their independents
+        return self.model.apply_couplings(X) if self.model.couplings else X
 
     def state_to_coordinates(self, X, *, in_degrees: bool = False) -> tuple[tuple[str, ...], np.ndarray]:
         """(names, values (T, n)) of the coordinates that have a state entry, from states X."""
@@ -282,100 +288,153 @@ def _axis_rot(theta: float, a: np.ndarray) -> np.ndarray:
 # ------------------------------------------------------------------------------------ functions
 @dataclass(frozen=True)
 class _Func:
-    """A transform-axis function: ``kind`` 'constant' (value ``b``), 'linear' (``k q + b``) or
-    'nonlinear' (``f``)."""
+    """A transform-axis or coupler function of one coordinate: ``kind`` 'constant' (value
+    ``b``), 'linear' (``k q + b``), 'table' (exactly the piecewise polynomial ``pp``: splines,
+    polynomials, piecewise-linear functions) or 'approx' (``f``, not exactly OpenSim's: a
+    GCVSpline interpolated; ``what`` says which)."""
 
     kind: str
     k: float = 0.0
     b: float = 0.0
+    pp: PiecewisePolynomial | None = None
     f: Callable[[float], float] | None = None
+    what: str = ""
 
     def __call__(self, q: float) -> float:
-        if self.kind == "nonlinear":
+        if self.kind == "table":
+            assert self.pp is not None
+            return float(self.pp(q))
+        if self.kind == "approx":
             assert self.f is not None
             return float(self.f(q))
         return self.k * q + self.b
 
+    @property
+    def exact(self) -> bool:
+        return self.kind != "approx"
+
+    def table(self) -> PiecewisePolynomial:
+        """The function as a :class:`PiecewisePolynomial` (not for 'approx')."""
+        if self.kind == "table":
+            assert self.pp is not None
+            return self.pp
+        assert self.kind != "approx"
+        return PiecewisePolynomial.polynomial([self.k, self.b])
+
     def scaled(self, s: float) -> _Func:
-        if self.kind == "nonlinear":
+        if self.kind == "table":
+            assert self.pp is not None
+            return _Func("table", pp=PiecewisePolynomial(self.pp.lo, self.pp.ref, s * self.pp.coef), what=self.what)
+        if self.kind == "approx":
             f = self.f
             assert f is not None
-            return _Func("nonlinear", f=lambda q: s * f(q))
-        return _Func(self.kind, s * self.k, s * self.b)
+            return _Func("approx", f=lambda q: s * f(q), what=self.what)
+        return _Func(self.kind, s * self.k, s * self.b, what=self.what)
 
 
-def _fmm_spline(x: np.ndarray, y: np.ndarray) -> Callable[[float], float]:
-    """Cubic spline of Forsythe, Malcolm & Moler (1977), as OpenSim's ``SimmSpline``.
+def _with_tangent_ends(x: np.ndarray, y: np.ndarray, coef: np.ndarray, slope_end: float) -> PiecewisePolynomial:
+    """The cubic pieces ``coef`` (n-1, 4) on the knots ``x`` (ascending powers of ``u - x_i``)
+    with OpenSim's extrapolation: the tangent line at each end (``y_0 + b_0 (u - x_0)`` below
+    the table, ``y_{n-1} + b_{n-1} (u - x_{n-1})`` above it)."""
+    n = x.size
+    lo = np.concatenate([[-np.inf], x[:-1], [x[-1]]])
+    ref = np.concatenate([[x[0]], x[:-1], [x[-1]]])
+    c = np.zeros((n + 1, 4))
+    c[0, :2] = y[0], coef[0, 1]
+    c[1:n] = coef
+    c[n, :2] = y[-1], slope_end
+    return PiecewisePolynomial(lo, ref, c)
 
-    End conditions: the third derivative at each end equals the third divided difference of
-    the four nearest points. Beyond the table the end cubics are extrapolated.
+
+def _simm_spline(x: np.ndarray, y: np.ndarray) -> PiecewisePolynomial:
+    """OpenSim's ``SimmSpline``: the cubic spline of Forsythe, Malcolm & Moler (1977).
+
+    End conditions: with four or more points the third derivative at each end equals that of
+    the cubic through the four nearest points (third divided differences); with three, the
+    third derivative is zero at both ends (the parabola through them); with two, the line.
+    Beyond the table: the tangent line at the end (checked against OpenSim's ``calcValue`` and
+    ``calcDerivative`` in ``tests/test_coupled.py``).
     """
     n = x.size
-    if n < 2:
-        return lambda q: float(y[0])
-    if n < 4:
-        return lambda q: float(np.interp(q, x, y))
+    if n == 1:
+        return PiecewisePolynomial.polynomial([y[0]])
     b = np.zeros(n)
     c = np.zeros(n)
     d = np.zeros(n)
-    d[0] = x[1] - x[0]
-    c[1] = (y[1] - y[0]) / d[0]
-    for i in range(1, n - 1):
-        d[i] = x[i + 1] - x[i]
-        b[i] = 2.0 * (d[i - 1] + d[i])
-        c[i + 1] = (y[i + 1] - y[i]) / d[i]
-        c[i] = c[i + 1] - c[i]
-    b[0] = -d[0]
-    b[n - 1] = -d[n - 2]
-    c[0] = c[2] / (x[3] - x[1]) - c[1] / (x[2] - x[0])
-    c[n - 1] = c[n - 2] / (x[n - 1] - x[n - 3]) - c[n - 3] / (x[n - 2] - x[n - 4])
-    c[0] = c[0] * d[0] ** 2 / (x[3] - x[0])
-    c[n - 1] = -c[n - 1] * d[n - 2] ** 2 / (x[n - 1] - x[n - 4])
-    for i in range(1, n):
-        t = d[i - 1] / b[i - 1]
-        b[i] -= t * d[i - 1]
-        c[i] -= t * c[i - 1]
-    c[n - 1] /= b[n - 1]
-    for i in range(n - 2, -1, -1):
-        c[i] = (c[i] - d[i] * c[i + 1]) / b[i]
-    b[n - 1] = (y[n - 1] - y[n - 2]) / d[n - 2] + d[n - 2] * (c[n - 2] + 2.0 * c[n - 1])
-    for i in range(n - 1):
-        b[i] = (y[i + 1] - y[i]) / d[i] - d[i] * (c[i + 1] + 2.0 * c[i])
-        d[i] = (c[i + 1] - c[i]) / d[i]
-        c[i] *= 3.0
-    c[n - 1] *= 3.0
-    d[n - 1] = d[n - 2]
+    if n == 2:
+        b[:] = (y[1] - y[0]) / (x[1] - x[0])
+    else:
+        d[0] = x[1] - x[0]
+        c[1] = (y[1] - y[0]) / d[0]
+        for i in range(1, n - 1):
+            d[i] = x[i + 1] - x[i]
+            b[i] = 2.0 * (d[i - 1] + d[i])
+            c[i + 1] = (y[i + 1] - y[i]) / d[i]
+            c[i] = c[i + 1] - c[i]
+        b[0] = -d[0]
+        b[n - 1] = -d[n - 2]
+        c[0] = c[n - 1] = 0.0
+        if n > 3:
+            c[0] = c[2] / (x[3] - x[1]) - c[1] / (x[2] - x[0])
+            c[n - 1] = c[n - 2] / (x[n - 1] - x[n - 3]) - c[n - 3] / (x[n - 2] - x[n - 4])
+            c[0] = c[0] * d[0] ** 2 / (x[3] - x[0])
+            c[n - 1] = -c[n - 1] * d[n - 2] ** 2 / (x[n - 1] - x[n - 4])
+        for i in range(1, n):
+            t = d[i - 1] / b[i - 1]
+            b[i] -= t * d[i - 1]
+            c[i] -= t * c[i - 1]
+        c[n - 1] /= b[n - 1]
+        for i in range(n - 2, -1, -1):
+            c[i] = (c[i] - d[i] * c[i + 1]) / b[i]
+        b[n - 1] = (y[n - 1] - y[n - 2]) / d[n - 2] + d[n - 2] * (c[n - 2] + 2.0 * c[n - 1])
+        for i in range(n - 1):
+            b[i] = (y[i + 1] - y[i]) / d[i] - d[i] * (c[i + 1] + 2.0 * c[i])
+            d[i] = (c[i + 1] - c[i]) / d[i]
+            c[i] *= 3.0
+        c[n - 1] *= 3.0
+    coef = np.column_stack([y[:-1], b[:-1], c[:-1], d[:-1]])
+    return _with_tangent_ends(x, y, coef, b[n - 1])
 
-    def f(q: float) -> float:
-        i = int(np.clip(np.searchsorted(x, q, side="right") - 1, 0, n - 1))
-        dx = q - x[i]
-        return float(y[i] + dx * (b[i] + dx * (c[i] + dx * d[i])))
 
-    return f
-
-
-def _natural_spline(x: np.ndarray, y: np.ndarray) -> Callable[[float], float]:
-    if x.size < 3:
-        return lambda q: float(np.interp(q, x, y))
+def _natural_spline(x: np.ndarray, y: np.ndarray) -> PiecewisePolynomial:
+    """The natural cubic spline (zero second derivative at both ends; the line through two
+    points; the end tangents beyond the table). Not OpenSim's ``NaturalCubicSpline``, which
+    OpenSim 4 reads as a ``SimmSpline``; used only to approximate a ``GCVSpline``."""
+    n = x.size
+    if n == 1:
+        return PiecewisePolynomial.polynomial([y[0]])
+    if n == 2:
+        s = (y[1] - y[0]) / (x[1] - x[0])
+        return _with_tangent_ends(x, y, np.array([[y[0], s, 0.0, 0.0]]), s)
     cs = CubicSpline(x, y, bc_type="natural")
-    return lambda q: float(cs(q))
+    coef = cs.c[::-1].T.copy()  # (n-1, 4) ascending powers
+    return _with_tangent_ends(x, y, coef, float(cs(x[-1], 1)))
+
+
+def _piecewise_linear(x: np.ndarray, y: np.ndarray) -> PiecewisePolynomial:
+    """OpenSim's ``PiecewiseLinearFunction``: the polyline, its end segments extended."""
+    if x.size == 1:
+        return PiecewisePolynomial.polynomial([y[0]])
+    s = np.diff(y) / np.diff(x)
+    lo = np.concatenate([[-np.inf], x[1:-1]])
+    return PiecewisePolynomial(lo, x[:-1], np.column_stack([y[:-1], s]))
 
 
 def _parse_function(el: ET.Element, where: str, path: _Src) -> _Func:
     tag = el.tag
     if tag == "Constant":
-        return _Func("constant", b=_number(el, "value", 0.0, f"{where} Constant", path))
+        return _Func("constant", b=_number(el, "value", 0.0, f"{where} Constant", path), what=tag)
     if tag == "LinearFunction":
         c = _vec_of(el, "coefficients", 2, f"{where} LinearFunction coefficients", path)
-        return _Func("linear", c[0], c[1])
+        return _Func("linear", c[0], c[1], what=tag)
     if tag == "PolynomialFunction":
         c = _floats(_text(el, "coefficients") or "0", f"{where} PolynomialFunction coefficients", path, el)
         c = np.trim_zeros(c, "f") if np.any(c) else np.zeros(1)
         if c.size <= 1:
-            return _Func("constant", b=float(c[-1]) if c.size else 0.0)
+            return _Func("constant", b=float(c[-1]) if c.size else 0.0, what=tag)
         if c.size == 2:
-            return _Func("linear", c[0], c[1])
-        return _Func("nonlinear", f=lambda q: float(np.polyval(c, q)))
+            return _Func("linear", c[0], c[1], what=tag)
+        return _Func("table", pp=PiecewisePolynomial.polynomial(c), what=tag)
     if tag in ("SimmSpline", "NaturalCubicSpline", "GCVSpline", "PiecewiseLinearFunction"):
         x = _floats(_text(el, "x") or "", f"{where} {tag} x", path, el)
         y = _floats(_text(el, "y") or "", f"{where} {tag} y", path, el)
@@ -385,11 +444,15 @@ def _parse_function(el: ET.Element, where: str, path: _Src) -> _Func:
         if x.size > 1 and np.any(np.diff(x) <= 0):
             raise path.error(el, f"{where} {tag}: x must increase, got {x.tolist()}"[:300])
         if tag == "PiecewiseLinearFunction":
-            return _Func("nonlinear", f=lambda q: float(np.interp(q, x, y)))
-        if tag == "SimmSpline":
-            return _Func("nonlinear", f=_fmm_spline(x, y))
-        # NaturalCubicSpline; GCVSpline (a smoothing spline) is approximated by interpolation.
-        return _Func("nonlinear", f=_natural_spline(x, y))
+            return _Func("table", pp=_piecewise_linear(x, y), what=tag)
+        if tag in ("SimmSpline", "NaturalCubicSpline"):
+            # OpenSim 4 reads a NaturalCubicSpline as a SimmSpline (its type registry renames
+            # the old type: the loaded function's class is SimmSpline; tests/test_coupled.py)
+            return _Func("table", pp=_simm_spline(x, y), what=tag)
+        # GCVSpline is a smoothing spline (Woltring's GCVSPL): approximated by the natural
+        # interpolating spline through its points, and reported as such.
+        pp = _natural_spline(x, y)
+        return _Func("approx", f=lambda q: float(pp(q)), what="GCVSpline (approximated by interpolation)")
     if tag == "MultiplierFunction":
         inner = el.find("function")
         inner_el = list(inner)[0] if inner is not None and len(inner) else None
@@ -421,6 +484,9 @@ class _Op:
     coords: tuple = ()  # per entry: (coordinate name, scale k, offset b) in OpenSim units
     locked: bool = False
     label: str = ""
+    #: a coupled entry: (source coordinate, PiecewisePolynomial in its value, out_scale,
+    #: out_offset, label): entry = out_scale f(q_source) + out_offset
+    coupled: tuple | None = None
 
 
 def _const(R=None, t=None, label="") -> _Op:
@@ -442,7 +508,7 @@ def _nearest_axis(a: np.ndarray) -> tuple[int, float, np.ndarray]:
 # ------------------------------------------------------------------------------------ importer
 def import_osim(path: str | Path, *, length_unit: str = "m", markers: Sequence[str] | None = None,
                 marker_set: str | Path | None = None, fix_at: dict | None = None,
-                keep_identity_constants: bool = False) -> OsimImport:
+                keep_identity_constants: bool = False, couplings: bool = True) -> OsimImport:
     """Import an OpenSim 4.x ``.osim`` model (see the module docstring for the mapping).
 
     ``length_unit``: unit of our positions (``'m'``, ``'cm'`` or ``'mm'``; OpenSim uses metres).
@@ -452,6 +518,14 @@ def import_osim(path: str | Path, *, length_unit: str = "m", markers: Sequence[s
     transform axes are frozen (default: the coordinate's default value).
     ``keep_identity_constants``: keep zero translations and identity rotations as constant
     segments (so they can be calibrated); by default they are dropped.
+    ``couplings`` (True): transform axes that are functions of a coordinate (splines,
+    polynomials, second uses) and CoordinateCouplerConstraints become coupled entries
+    (:meth:`~mocap_graph.model.KinematicModel.with_couplings`), exactly OpenSim's; False freezes
+    them as before (for a writer that cannot represent couplings, e.g. bioMod).
+
+    What is not represented exactly (frozen axes, ignored constraints, approximated
+    functions) is in ``notes`` and in one :class:`~mocap_graph.errors.MocapGraphWarning`
+    naming the joints, axes, constraints and coordinates.
     """
     path = Path(path)
     if length_unit not in _LENGTH:
@@ -471,11 +545,6 @@ def import_osim(path: str | Path, *, length_unit: str = "m", markers: Sequence[s
     bodies = [str(b.get("name")) for b in model_el.iterfind("./BodySet/objects/Body")]
     ground = model_el.find("Ground")
     ground_name = ground.get("name", "ground") if ground is not None else "ground"
-    cons = model_el.find("./ConstraintSet/objects")
-    if cons is not None and len(cons):
-        names = [f"{c.tag} {c.get('name')}" for c in cons]
-        notes.append(f"constraints ignored: {names}")
-
     joints = [j for j in (model_el.find("./JointSet/objects") or []) if isinstance(j.tag, str)]
 
     # -- frames: name -> (body, R_body_frame, t_body_frame)
@@ -539,12 +608,13 @@ def import_osim(path: str | Path, *, length_unit: str = "m", markers: Sequence[s
         child_of[cb] = (jname, j, where, pb, Rp, tp, Rc, tc)
 
     used_linear: set[str] = set()
+    unrepresented: list[str] = []  # what is not exactly OpenSim's: one warning at the end
 
     def axes_of(j: ET.Element, jname: str, where: str) -> tuple[list, list]:
-        """([(axis, func, coord)] rotations, same for translations) in the joint frame P."""
+        """([(axis, func, coord, axis name)] rotations, same for translations) in the joint frame P."""
         coords = [c.get("name") for c in j.iterfind("./coordinates/Coordinate")]
         tag = j.tag
-        lin = _Func("linear", 1.0, 0.0)
+        lin = _Func("linear", 1.0, 0.0, what="LinearFunction")
         ex, ey, ez = np.eye(3)
         if tag == "CustomJoint":
             st = j.find("SpatialTransform")
@@ -565,79 +635,185 @@ def import_osim(path: str | Path, *, length_unit: str = "m", markers: Sequence[s
                 if cn is not None and cn not in coord_info:
                     raise OsimFormatError(f"{path}: {where} {nm}: coordinate {cn!r} is not defined")
                 if cn is None and f.kind != "constant":
-                    f = _Func("constant", b=f(0.0))
+                    f = _Func("constant", b=f(0.0), what=f.what)
                 if na < _EPS:
                     if cn is not None or abs(f(0.0)) > _EPS:
                         raise OsimFormatError(f"{path}: {where} {nm}: zero axis with a non-zero function")
                     continue
-                item = (a / na, f, cn)
+                item = (a / na, f, cn, nm)
                 (rots if nm.startswith("rotation") else trans).append(item)
             return rots, trans
         need = {"PinJoint": 1, "SliderJoint": 1, "UniversalJoint": 2, "GimbalJoint": 3}.get(str(tag), 0)
         if len(coords) < need:
             raise src.error(j, f"{where}: a {tag} needs {need} coordinate(s), it has {len(coords)}")
         if tag == "PinJoint":
-            return [(ez, lin, coords[0])], []
+            return [(ez, lin, coords[0], "rotation1")], []
         if tag == "SliderJoint":
-            return [], [(ex, lin, coords[0])]
+            return [], [(ex, lin, coords[0], "translation1")]
         if tag == "WeldJoint":
             return [], []
         if tag == "UniversalJoint":
-            return [(ex, lin, coords[0]), (ey, lin, coords[1])], []
+            return [(ex, lin, coords[0], "rotation1"), (ey, lin, coords[1], "rotation2")], []
         if tag == "GimbalJoint":
-            return [(ex, lin, coords[0]), (ey, lin, coords[1]), (ez, lin, coords[2])], []
+            return ([(ex, lin, coords[0], "rotation1"), (ey, lin, coords[1], "rotation2"),
+                     (ez, lin, coords[2], "rotation3")], [])
         raise OsimFormatError(f"{path}: {where}: joint type {tag!r} is not supported (CustomJoint, PinJoint, "
                               f"SliderJoint, WeldJoint, UniversalJoint, GimbalJoint)")
+
+    def first_linear(f: _Func, cn: str | None) -> bool:
+        return cn is not None and f.kind == "linear" and f.k != 0
+
+    # coordinates with a linear use get a state entry of their own (the first such use)
+    has_entry: set[str] = set()
+    for j in joints:
+        for a, f, cn, nm in sum(axes_of(j, str(j.get("name")), f"joint {j.get('name')!r} ({j.tag})"), []):
+            if first_linear(f, cn):
+                has_entry.add(cn)
+
+    # -- CoordinateCouplerConstraints: dependent coordinate -> (independent coordinate, function)
+    couplers: dict[str, tuple[str, _Func, str]] = {}
+    cons = model_el.find("./ConstraintSet/objects")
+    for c in (cons if cons is not None else []):
+        if not isinstance(c.tag, str):
+            continue
+        cname = f"{c.tag} {c.get('name')!r}"
+        enforced = (_text(c, "isEnforced", "true") or "").lower() == "true" and \
+            (_text(c, "isDisabled", "false") or "").lower() != "true"
+        if not enforced:
+            notes.append(f"{cname} is not enforced: ignored")
+            continue
+        if c.tag != "CoordinateCouplerConstraint" or not couplings:
+            unrepresented.append(f"{cname} is ignored ({'couplings=False' if c.tag == 'CoordinateCouplerConstraint' else 'only CoordinateCouplerConstraint is represented'})")
+            continue
+        dep = _text(c, "dependent_coordinate_name") or ""
+        ind = (_text(c, "independent_coordinate_names") or "").split()
+        fel = c.find("coupled_coordinates_function")
+        fel = list(fel)[0] if fel is not None and len(fel) else None
+        why = None
+        if dep not in coord_info or any(i not in coord_info for i in ind):
+            raise src.error(c, f"{cname}: coordinates {[dep] + ind} must all be defined in the model")
+        if len(ind) != 1:
+            why = f"it has {len(ind)} independent coordinates {ind}"
+        elif fel is None:
+            raise src.error(c, f"{cname}: no <coupled_coordinates_function>")
+        if why is None:
+            assert fel is not None
+            func = _parse_function(fel, cname, src).scaled(_number(c, "scale_factor", 1.0, cname, src))
+            if not func.exact:
+                why = f"its function is a {func.what}"
+            elif ind[0] not in has_entry:
+                why = f"its independent coordinate {ind[0]!r} drives no linear transform axis"
+            elif dep in couplers:
+                why = f"{dep!r} is already coupled by {couplers[dep][2]}"
+            elif ind[0] == dep:
+                why = f"{dep!r} is coupled to itself"
+        if why is not None:
+            unrepresented.append(f"{cname} ({dep} = f({', '.join(ind)})) is ignored: {why}; "
+                                 f"{dep!r} is imported as a free coordinate")
+            continue
+        couplers[dep] = (ind[0], func, cname)
+        notes.append(f"{cname}: {dep} = f({ind[0]}) ({func.what}), exact")
+
+    def root_coordinate(cn: str) -> str:
+        seen = {cn}
+        while cn in couplers:
+            cn = couplers[cn][0]
+            if cn in seen:
+                break
+            seen.add(cn)
+        return cn
+
+    def couple(f: _Func, cn: str, out: float, jname: str, nm: str) -> tuple | None:
+        """How an axis ``out * f(q_cn)`` that is not ``cn``'s own entry becomes a coupled entry:
+        (source coordinate, function, out_scale, out_offset, label), or None (then frozen)."""
+        label = f"{jname} {nm}"
+        if not couplings or not f.exact:
+            return None
+        if cn in has_entry:  # a function of cn's own entry (itself coupled: a chain)
+            return (cn, f.table(), out, 0.0, label)
+        if cn in couplers and f.kind == "linear":  # out (k h(q_i) + b)
+            return own_coupling(f, cn, out, jname, nm)
+        return None
+
+    def own_coupling(f: _Func, cn: str, out: float, jname: str, nm: str) -> tuple | None:
+        """The coupling of ``out (k q_cn + b)`` when ``cn`` is the dependent coordinate of a
+        CoordinateCouplerConstraint (``q_cn = h(q_i)``), else None."""
+        if not couplings or cn not in couplers:
+            return None
+        ind, h, cname = couplers[cn]
+        return (ind, h.table(), out * f.k, out * f.b, f"{jname} {nm} via {cname}")
 
     def freeze(f: _Func, cn: str | None, jname: str, nm: str) -> float:
         q = fix_at.get(cn, coord_info[cn]["default"]) if cn else 0.0
         v = f(q)
         if cn is not None:
-            notes.append(f"{jname}: {nm} is a non-linear function of {cn!r} (or a second use of it); "
-                         f"frozen at {cn}={q:g} -> {v:g}")
+            why = ("a non-linear function of a coordinate without a state entry" if f.exact
+                   else f"a {f.what}") if couplings else "a non-linear function or a second use (couplings=False)"
+            unrepresented.append(f"joint {jname!r} {nm} of coordinate {cn!r} ({why}): frozen at "
+                                 f"{cn}={q:g} -> {v:g}")
+            notes.append(f"{jname}: {nm} is {why} of {cn!r}; frozen at {cn}={q:g} -> {v:g}")
         return v
 
     def chain(jname: str, j: ET.Element, where: str, Rp, tp, Rc, tc) -> list[_Op]:
         rots, trans = axes_of(j, jname, where)
         ops: list[_Op] = [_const(t=tp * L, label="location"), _const(R=Rp, label="orientation")]
         # translations, all along axes of P
-        lin_t = []
-        for i, (a, f, cn) in enumerate(trans):
-            if cn is not None and f.kind == "linear" and cn not in used_linear and f.k != 0:
+        lin_t = []  # first linear uses: the coordinates' own entries
+        coupled_t = []  # functions of a coordinate that has an entry: coupled entries
+        for i, (a, f, cn, nm) in enumerate(trans):
+            if first_linear(f, cn) and cn not in used_linear:
                 used_linear.add(cn)
                 coord_info[cn]["rotational"] = False
-                lin_t.append((a, f, cn))
+                lin_t.append((a, f, cn, nm))
+            elif cn is not None and f.kind != "constant" and couple(f, cn, 1.0, jname, nm) is not None:
+                coupled_t.append((a, f, cn, nm))
             else:
-                v = f(0.0) if cn is None else freeze(f, cn, jname, f"translation axis {i + 1}")
+                v = f(0.0) if cn is None else (f.b if f.kind == "constant" else freeze(f, cn, jname, nm))
                 ops.append(_const(t=v * a * L, label=f"fixed_{cn or 'offset'}"))
-        exact = [(int(np.argmax(np.abs(a))), a) for a, _, _ in lin_t]
+        exact = [(int(np.argmax(np.abs(a))), a) for a, _, _, _ in lin_t]
+        slides = [(a, f, cn, nm, False) for a, f, cn, nm in coupled_t]
         if (len(lin_t) == 3 and sorted(k for k, _ in exact) == [0, 1, 2]
-                and all(abs(a[k]) == 1.0 for k, a in exact)):
+                and all(abs(a[k]) == 1.0 for k, a in exact)
+                and not any(own_coupling(f, cn, 1.0, jname, nm) for _, f, cn, nm in lin_t)):
             entries: list = [None, None, None]
-            locked = all(coord_info[cn]["locked"] for _, _, cn in lin_t)
-            for (a, f, cn), (k, _) in zip(lin_t, exact):
+            locked = all(coord_info[cn]["locked"] for _, _, cn, _ in lin_t)
+            for (a, f, cn, _), (k, _) in zip(lin_t, exact):
                 s = float(np.sign(a[k]))
                 entries[k] = (cn, s * f.k * L, s * f.b * L)
             ops.append(_Op("trans3", coords=tuple(entries), locked=locked, label="translation"))
         else:
-            for a, f, cn in lin_t:
-                k, s, Q = _nearest_axis(a)
-                ops += [_const(R=Q, label="align"),
-                        _Op("slide", axis=k, coords=((cn, s * f.k * L, s * f.b * L),),
-                            locked=coord_info[cn]["locked"], label=cn),
-                        _const(R=Q.T, label="align")]
+            slides = [(a, f, cn, nm, True) for a, f, cn, nm in lin_t] + slides
+        for a, f, cn, nm, own in slides:
+            k, s, Q = _nearest_axis(a)
+            if own:
+                coords: tuple = ((cn, s * f.k * L, s * f.b * L),)
+                spec = own_coupling(f, cn, s * L, jname, nm)
+            else:
+                coords, spec = (), couple(f, cn, s * L, jname, nm)
+            ops += [_const(R=Q, label="align"),
+                    _Op("slide", axis=k, coords=coords, coupled=spec, label=cn if own else f"{jname}.{nm}",
+                        locked=coord_info[root_coordinate(cn)]["locked"]),
+                    _const(R=Q.T, label="align")]
         # rotations, body-fixed sequence
-        for i, (a, f, cn) in enumerate(rots):
-            if cn is not None and f.kind == "linear" and cn not in used_linear and f.k != 0:
+        for i, (a, f, cn, nm) in enumerate(rots):
+            own = first_linear(f, cn) and cn not in used_linear
+            k, s, Q = _nearest_axis(a)
+            spec = None
+            if own:
                 used_linear.add(cn)
                 coord_info[cn]["rotational"] = True
-                k, s, Q = _nearest_axis(a)
+                spec = own_coupling(f, cn, s, jname, nm)
+            elif cn is not None and f.kind != "constant":
+                spec = couple(f, cn, s, jname, nm)
+            if own or spec is not None:
+                assert cn is not None
                 ops += [_const(R=Q, label="align"),
-                        _Op("hinge", axis=k, coords=((cn, s * f.k, s * f.b),),
-                            locked=coord_info[cn]["locked"], label=cn),
+                        _Op("hinge", axis=k, coords=((cn, s * f.k, s * f.b),) if own else (), coupled=spec,
+                            locked=coord_info[root_coordinate(cn)]["locked"],
+                            label=cn if own else f"{jname}.{nm}"),
                         _const(R=Q.T, label="align")]
             else:
-                v = f(0.0) if cn is None else freeze(f, cn, jname, f"rotation axis {i + 1}")
+                v = f(0.0) if cn is None else (f.b if f.kind == "constant" else freeze(f, cn, jname, nm))
                 ops.append(_const(R=_axis_rot(v, a), label=f"fixed_{cn or 'rotation'}"))
         # child body frame = C ∘ (offset of C in the child body)⁻¹
         ops += [_const(R=Rc.T, label="child_orientation"), _const(t=-tc * L, label="child_location")]
@@ -649,6 +825,7 @@ def import_osim(path: str | Path, *, length_unit: str = "m", markers: Sequence[s
     x0_parts: list[float] = []
     coord_state: dict[str, tuple[int, str, float, float]] = {}
     body_seg: dict[str, str] = {ground_name: ground_name}
+    pending_couplings: list[tuple[int, tuple]] = []  # (state index, spec of couple())
 
     def add(seg: Segment, values: Sequence[float]) -> str:
         if seg.name in seg_names:
@@ -703,12 +880,16 @@ def import_osim(path: str | Path, *, length_unit: str = "m", markers: Sequence[s
                     vals.append(sk * coord_info[cn]["default"] + sb)
                 cur = add(Segment(name, cur, "translation", category=cat), vals)
             else:
-                (cn, sk, sb), = op.coords
-                name = f"{body}.{cn}"
+                name = f"{body}.{op.label}"
                 pname = "angle" if op.kind == "hinge" else f"length.{'xyz'[op.axis]}"
-                coord_state[cn] = (len(x0_parts), f"{name}.{pname}", sk, sb)
-                cur = add(Segment(name, cur, op.kind, axis="xyz"[op.axis], category=cat),
-                          [sk * coord_info[cn]["default"] + sb])
+                value = 0.0  # coupled entries: set from their functions below
+                if op.coords:
+                    (cn, sk, sb), = op.coords
+                    coord_state[cn] = (len(x0_parts), f"{name}.{pname}", sk, sb)
+                    value = sk * coord_info[cn]["default"] + sb
+                if op.coupled is not None:
+                    pending_couplings.append((len(x0_parts), op.coupled))
+                cur = add(Segment(name, cur, op.kind, axis="xyz"[op.axis], category=cat), [value])
             n_dof_seen += 1
         flush(final=True)
         return cur
@@ -776,6 +957,17 @@ def import_osim(path: str | Path, *, length_unit: str = "m", markers: Sequence[s
     kin = KinematicModel.from_segments(segments)
     x0 = np.asarray(x0_parts, float)
     assert x0.size == kin.nX
+    cps = []
+    for idx, (src_cn, pp, out_scale, out_offset, label) in pending_couplings:
+        j_idx, _, sk, sb = coord_state[src_cn]  # q = (x_j - sb) / sk
+        cps.append(Coupling(idx, j_idx, pp, 1.0 / sk, -sb / sk, float(out_scale), float(out_offset),
+                            label=f"{label}: {kin.state_names[idx]} = f({src_cn})"))
+    if cps:
+        kin = kin.with_couplings(cps)
+        x0 = kin.apply_couplings(x0)
+    if unrepresented:
+        warnings.warn(f"{path.name}: not represented exactly ({len(unrepresented)}): "
+                      + "; ".join(unrepresented), MocapGraphWarning, stacklevel=2)
     maps = []
     for cn in coord_order:
         info = coord_info[cn]
@@ -783,7 +975,7 @@ def import_osim(path: str | Path, *, length_unit: str = "m", markers: Sequence[s
             idx, sname, sk, sb = coord_state[cn]
             assert kin.state_names[idx] == sname, (kin.state_names[idx], sname)
             maps.append(CoordinateMapping(cn, info["joint"], idx, sname, float(sk), float(sb), bool(info["rotational"]),
-                                          info["locked"], info["default"]))
+                                          info["locked"], info["default"], coupled=bool(kin.coupled[idx])))
         else:
             notes.append(f"coordinate {cn!r} has no state entry (it drives only frozen axes)")
             maps.append(CoordinateMapping(cn, info["joint"], None, None, 1.0, 0.0,
