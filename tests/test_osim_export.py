@@ -435,6 +435,10 @@ def test_template_that_is_not_the_model(data_dir, tmp_path):
     no_marker.write_text(sub.read_text().replace('<Marker name="Sternum">', '<Marker name="Sternum2">'))
     with pytest.raises(ModelError, match="Sternum"):
         export_osim(imp, no_marker, dst)
+    # the generic gait2354 has subject01's tree (same names) but other constants and knee functions
+    _, gen, ms = _gait_files(data_dir)
+    with pytest.raises(ModelError, match=r"gait2354_simbody\.osim is not the imported model.*same tree.*differ"):
+        export_osim(imp, gen, dst, marker_set=ms)
     assert dst.read_text() == "old"
 
 

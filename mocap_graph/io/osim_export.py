@@ -128,7 +128,7 @@ def _same_names(ours: Sequence[str], theirs: Sequence[str], what_names: str, tem
         return
     k = next((i for i, (u, v) in enumerate(zip(a, b)) if u != v), min(len(a), len(b)))
     raise ModelError(f"export_osim: template {template} is not {what} ({imp.source}): it has {len(b)} "
-                     f"{what_names}, the model {len(a)}; first difference at {what_names[:-1]} {k}: "
+                     f"{what_names}, the model {len(a)}; first difference at position {k}: "
                      f"{a[k] if k < len(a) else '(none)'!r} in the model, "
                      f"{b[k] if k < len(b) else '(none)'!r} in the template")
 
@@ -171,7 +171,29 @@ def _import_template(imp: OsimImport, template: Path, marker_set: Path | None, w
         raise ModelError(f"export_osim: template {template} has the same names as {what} "
                          f"({imp.source}) but another tree (parents, joints, axes, categories, sensors or "
                          f"coordinates differ)")
+    # the same tree with other values (gait2354's generic model for subject01's scaled one) is
+    # another model too: its joint functions and every constant it does not recalibrate differ
+    tol = 1e-12 * (1.0 + np.abs(imp.x0))
+    diff = np.flatnonzero(np.abs(imp.x0 - tm.x0) > tol)
+    if diff.size:
+        i = int(diff[0])
+        raise ModelError(f"export_osim: template {template} is not {what} ({imp.source}): same tree, but "
+                         f"{diff.size} of its {a.nX} default values differ (first: {a.state_names[i]} = "
+                         f"{float(tm.x0[i])!r} in the template, {float(imp.x0[i])!r} in the model)")
+    if _couplings_key(a) != _couplings_key(b):
+        raise ModelError(f"export_osim: template {template} is not {what} ({imp.source}): same tree, but "
+                         f"its coupled coordinates (joint functions) differ")
     return tm, marker_set
+
+
+def _couplings_key(m: Any) -> list:
+    """The coupled entries of a model (dependent, independent, maps, function tables), comparable."""
+    out = []
+    for c in getattr(m, "couplings", ()):
+        f = c.function
+        out.append((int(c.dependent), int(c.independent), c.in_scale, c.in_offset, c.out_scale, c.out_offset,
+                    f.lo.tobytes(), f.ref.tobytes(), f.coef.shape, f.coef.tobytes()))
+    return out
 
 
 # ------------------------------------------------------------------------------ transforms
