@@ -301,7 +301,8 @@ def test_gait_perturbed_constants_against_opensim(data_dir, tmp_path, which):
 
 # ----------------------------------------------------------------------------- a real fit
 @pytest.fixture(scope="module")
-def gait_fit(data_dir):
+def gait_fits(data_dir):
+    """fit(estimate) of subject01 to 5 static frames and the first 50 walk frames, cached."""
     from mocap_graph.fit import fit
     from mocap_graph.io import read_trc
 
@@ -312,7 +313,14 @@ def gait_fit(data_dir):
 
     static = cut(read_trc(d / "subject01_static.trc"), 0, 5)
     walk = cut(read_trc(d / "subject01_walk1.trc"), 0, 50)
-    return fit(d / "subject01_simbody.osim", [walk], static=[static])
+    cache: dict = {}
+
+    def get(estimate):
+        if estimate not in cache:
+            cache[estimate] = fit(d / "subject01_simbody.osim", [walk], static=[static], estimate=estimate)
+        return cache[estimate]
+
+    return get
 
 
 def _opensim_ik(path, data, names, q0):
@@ -368,13 +376,15 @@ def _freeze_inexact_axes(src, dst, imp, exact_everywhere):
     return dst
 
 
-def test_fit_export_markers_and_opensim_ik(gait_fit, data_dir, tmp_path):
-    r = gait_fit
+@pytest.mark.parametrize("estimate", ["markers", "all"])
+def test_fit_export_markers_and_opensim_ik(gait_fits, data_dir, tmp_path, estimate):
+    r = gait_fits(estimate)
     sub = _gait_files(data_dir)[0]
     imp = r.model.osim
     out = export_osim(r, None, tmp_path / "fit.osim")  # the template: the .osim the fit loaded
-    assert out.markers_moved  # the fit moved markers (estimate="markers")
-    assert set(out.markers_moved) <= {imp.marker_names[i] for i in range(len(imp.marker_names))}
+    assert len(out.markers_moved) > 30  # the fit moved markers
+    # estimate="markers" keeps the joints; "all" moves joint frames too
+    assert (len(out.frames_moved) > 5) == (estimate == "all")
     walk = r.trials[-1]
     X = walk.estimate.X
     names, Q = imp.state_to_coordinates(X)
@@ -406,10 +416,10 @@ def test_fit_export_markers_and_opensim_ik(gait_fit, data_dir, tmp_path):
     assert np.degrees(np.abs(q_own[:, scored] - Q[:, scored])).max() < 1e-3
 
 
-def test_fit_export_model_file(gait_fit, tmp_path):
+def test_fit_export_model_file(gait_fits, tmp_path):
     from mocap_graph.modelfile import load_model_file
 
-    r = gait_fit
+    r = gait_fits("markers")
     p = export_model_file(r, tmp_path / "calibrated.toml")
     mf = load_model_file(p)
     imp = r.model.osim
