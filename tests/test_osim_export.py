@@ -45,24 +45,28 @@ def _ours(imp, X):
     return forward_kinematics(imp.model, X).p_world_segment[:, imp.model.sensor_segments] / L
 
 
-def _theirs(path, names, Q, marker_names):
-    """OpenSim's markers (T, M, 3) on the model file ``path`` at coordinates Q (T, n) named ``names``."""
+def _theirs(path, imp, X):
+    """OpenSim's markers (T, M, 3) on the model file ``path`` at the coordinates of our states X
+    (T, nX): every coordinate with a state entry, coupled ones included, locked ones left at the
+    file's default."""
+    names, Q = imp.state_to_coordinates(X)
+    free = [j for j, n in enumerate(names) if not imp.coordinate(n).locked]
     m = osim.Model(str(path))
     s = m.initSystem()
     cs = m.getCoordinateSet()
     ms = m.getMarkerSet()
-    out = np.empty((Q.shape[0], len(marker_names), 3))
+    out = np.empty((Q.shape[0], len(imp.marker_names), 3))
     for t in range(Q.shape[0]):
-        for n, v in zip(names, Q[t]):
-            cs.get(n).setValue(s, float(v), False)
+        for j in free:
+            cs.get(names[j]).setValue(s, float(Q[t, j]), False)
         m.realizePosition(s)
-        out[t] = [ms.get(n).getLocationInGround(s).to_numpy() for n in marker_names]
+        out[t] = [ms.get(n).getLocationInGround(s).to_numpy() for n in imp.marker_names]
     return out
 
 
 def _random_coordinates(imp, rng, n, knee=None):
     """n random poses of the free coordinates (names, (n, C)); ``knee``: fixed knee angle or None."""
-    cs = [c for c in imp.coordinates if not c.locked and c.state_index is not None]
+    cs = [c for c in imp.coordinates if not c.locked and c.state_index is not None and not c.coupled]
     Q = np.empty((n, len(cs)))
     for j, c in enumerate(cs):
         if "knee" in c.name and knee is not None:
@@ -95,10 +99,13 @@ def _state(imp, W):
     return x
 
 
-def _exact_markers(template, imp, names, Q):
-    """(M,) bool: markers our import of ``template`` places where OpenSim does at every pose Q."""
-    X = imp.coordinates_to_state(names, Q)
-    err = np.linalg.norm(_ours(imp, X) - _theirs(template, names, Q, imp.marker_names), axis=2)
+def _exact_markers(template, imp, X):
+    """(M,) bool: markers our import of ``template`` places where OpenSim does at the
+    coordinates of every state in X (T, nX), at the template's constants."""
+    ci = imp.model.constant_indices
+    Xt = np.array(X, float, copy=True)
+    Xt[:, ci] = imp.x0[ci]
+    err = np.linalg.norm(_ours(imp, Xt) - _theirs(template, imp, Xt), axis=2)
     return err.max(axis=0) < 1e-9
 
 
@@ -187,11 +194,11 @@ def test_small_model_every_case_against_opensim(tmp_path):
     assert "a comment the writer keeps" in text
     names, Q = _random_coordinates(imp, rng, 20)
     X = imp.coordinates_to_state(names, Q, base=_state(imp, W))
-    ours, theirs = _ours(imp, X), _theirs(tmp_path / "cal.osim", names, Q, imp.marker_names)
+    ours, theirs = _ours(imp, X), _theirs(tmp_path / "cal.osim", imp, X)
     err = np.abs(ours - theirs).max()
     assert err < 1e-9
     # and the constants did move OpenSim's markers (the template is far from the result)
-    assert np.abs(_theirs(tpl, names, Q, imp.marker_names) - ours).max() > 1e-2
+    assert np.abs(_theirs(tpl, imp, X) - ours).max() > 1e-2
     back = import_osim(tmp_path / "cal.osim")
     assert back.model.state_names == imp.model.state_names
     np.testing.assert_allclose(back.x0[imp.model.constant_indices], W, rtol=0, atol=1e-12)
@@ -211,18 +218,36 @@ def test_new_offset_frames_where_a_joint_connects_bodies(tmp_path):
     names, Q = _random_coordinates(imp, rng, 10)
     X = imp.coordinates_to_state(names, Q, base=_state(imp, W))
     ours = _ours(imp, X)
-    assert np.abs(ours - _theirs(tmp_path / "cal.osim", names, Q, imp.marker_names)).max() < 1e-9
-    assert np.abs(ours - _theirs(tpl, names, Q, imp.marker_names))[:, imp.marker_names.index("m4")].max() > 1e-2
+    assert np.abs(ours - _theirs(tmp_path / "cal.osim", imp, X)).max() < 1e-9
+    assert np.abs(ours - _theirs(tpl, imp, X))[:, imp.marker_names.index("m4")].max() > 1e-2
     back = import_osim(tmp_path / "cal.osim", keep_identity_constants=True)
     assert back.model.state_names == imp.model.state_names
     np.testing.assert_allclose(back.x0[imp.model.constant_indices], W, rtol=0, atol=1e-12)
 
 
-def test_upper_limb_prerelease_format_round_trip(data_dir, tmp_path):
+def _absolute_paths(src: Path, dst: Path) -> Path:
+    """A copy of a 4.0 pre-release model with its relative connectee paths to bodies made
+    absolute: OpenSim 4.6 no longer resolves the relative ones (nothing else changes)."""
+    import re
+
+    text = src.read_text()
+    bodies = set(re.findall(r'<Body name="([^"]+)"', text))
+
+    def absolute(mt):
+        name = mt.group(2)
+        if name == "ground":
+            return mt.group(1) + "/ground<"
+        return mt.group(1) + f"/bodyset/{name}<" if name in bodies else mt.group(0)
+
+    dst.write_text(re.sub(r"(_connectee_name>)(?:\.\./)+([A-Za-z0-9_]+)<", absolute, text))
+    return dst
+
+
+def test_upper_limb_prerelease_format(data_dir, tmp_path):
     """wu.osim (the 4.0 pre-release format: ``_connectee_name`` sockets, relative paths, joints
-    onto bodies themselves): every constant a PhysicalOffsetFrame or a marker can hold perturbed,
-    importing the written file gives them back. (OpenSim 4.6 does not load this template, so
-    this one is checked through our importer only.)"""
+    onto bodies themselves, coupled coordinates): every constant a PhysicalOffsetFrame or a
+    marker can hold perturbed; importing the written file gives them back, and OpenSim (on a
+    copy with absolute paths, which it needs for this format) puts the markers where we do."""
     tpl = data_dir / "upper_limb" / "wu.osim"
     imp = import_osim(tpl)
     rng = np.random.default_rng(3)
@@ -241,6 +266,14 @@ def test_upper_limb_prerelease_format_round_trip(data_dir, tmp_path):
     d = back.x0[imp.model.constant_indices] - W
     assert np.abs(d).max() < 1e-12
     assert np.abs(W - imp.x0[imp.model.constant_indices]).max() > 1e-3
+    # against OpenSim, at random poses (coupled coordinates following their independents)
+    names, Q = _random_coordinates(imp, rng, 6)
+    X = imp.coordinates_to_state(names, Q, base=_state(imp, W))
+    exact = _exact_markers(_absolute_paths(tpl, tmp_path / "tpl_abs.osim"), imp, X)
+    assert exact.all()
+    err = np.linalg.norm(_ours(imp, X) - _theirs(_absolute_paths(tmp_path / "cal.osim", tmp_path / "cal_abs.osim"),
+                                                  imp, X), axis=2)
+    assert err.max() < TOL, err.max()
 
 
 def test_unchanged_constants_write_the_template_back(tmp_path):
@@ -276,19 +309,19 @@ def test_gait_perturbed_constants_against_opensim(data_dir, tmp_path, which):
     # at the default knee angle the importer is exact: every marker, every pose
     names, Q = _random_coordinates(imp, rng, 8, knee=0.0)
     X = imp.coordinates_to_state(names, Q, base=_state(imp, W))
-    err = np.linalg.norm(_ours(imp, X) - _theirs(tmp_path / "cal.osim", names, Q, imp.marker_names), axis=2)
+    err = np.linalg.norm(_ours(imp, X) - _theirs(tmp_path / "cal.osim", imp, X), axis=2)
     assert err.max() < TOL
     assert np.linalg.norm(_ours(imp, imp.coordinates_to_state(names, Q)) - _ours(imp, X), axis=2).min() > 1e-3
     # at random knee angles: every marker where the importer is exact on the template
     names, Q = _random_coordinates(imp, rng, 8)
     # (the generic template has no markers of its own: measured on its unperturbed export)
     ref = tpl if which == "subject01" else export_osim(imp, tpl, tmp_path / "tpl.osim").path
-    exact = _exact_markers(ref, imp, names, Q)
+    exact = _exact_markers(ref, imp, imp.coordinates_to_state(names, Q))
     above_knee = [i for i, n in enumerate(imp.marker_names)
                   if not any(s in n for s in ("Shank", "Ankle", "Heel", "Midfoot", "Toe"))]
     assert exact[above_knee].all()
     X = imp.coordinates_to_state(names, Q, base=_state(imp, W))
-    err = np.linalg.norm(_ours(imp, X) - _theirs(tmp_path / "cal.osim", names, Q, imp.marker_names), axis=2)
+    err = np.linalg.norm(_ours(imp, X) - _theirs(tmp_path / "cal.osim", imp, X), axis=2)
     assert err[:, exact].max() < TOL
     # round trip: importing the written file gives back the constants
     back = import_osim(tmp_path / "cal.osim", length_unit=imp.length_unit)
@@ -392,15 +425,15 @@ def test_fit_export_markers_and_opensim_ik(gait_fits, data_dir, tmp_path, estima
     names, Q = [names[j] for j in free], Q[:, free]
     # OpenSim's markers on the exported model at our estimated coordinates are ours, wherever
     # our importer is exact on the template at these poses (all markers once the knee is)
-    exact = _exact_markers(sub, imp, names, Q)
+    exact = _exact_markers(sub, imp, X)
     above_knee = [i for i, n in enumerate(imp.marker_names)
                   if not any(s in n for s in ("Shank", "Ankle", "Heel", "Midfoot", "Toe"))]
     assert exact[above_knee].all()
-    err = np.linalg.norm(_ours(imp, X) - _theirs(tmp_path / "fit.osim", names, Q, imp.marker_names), axis=2)
+    err = np.linalg.norm(_ours(imp, X) - _theirs(tmp_path / "fit.osim", imp, X), axis=2)
     assert err[:, exact].max() < TOL
     # ... and the template's markers are not (the calibration moved them by millimetres)
     moved = [imp.marker_names.index(n) for n in out.markers_moved]
-    err_t = np.linalg.norm(_ours(imp, X) - _theirs(sub, names, Q, imp.marker_names), axis=2)
+    err_t = np.linalg.norm(_ours(imp, X) - _theirs(sub, imp, X), axis=2)
     assert np.median(err_t[:, moved]) > 1e-3
     # OpenSim IK on the exported model (knee splines frozen as our importer freezes them, while
     # it does) reproduces our joint angles on the walk stretch
