@@ -190,3 +190,36 @@ def test_fit_plots_are_written(data_dir, tmp_path, capsys):
         assert p.is_file() and p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert not [p for p in out.iterdir() if p.name.startswith(".")]  # no temporary file left
     assert "short.mot" in capsys.readouterr().out
+
+
+def test_progress_is_a_bar_on_a_terminal_with_tqdm_and_lines_otherwise(monkeypatch, capsys):
+    import types
+
+    from mocap_graph import cli
+
+    updates = []
+
+    class FakeBar:
+        def __init__(self, **kw):
+            updates.append(("open", kw.get("file")))
+
+        def set_description_str(self, s):
+            updates.append(("desc", s))
+
+        def update(self, n):
+            updates.append(("update", n))
+
+        def close(self):
+            updates.append(("close", None))
+
+    monkeypatch.setitem(sys.modules, "tqdm", types.SimpleNamespace(tqdm=FakeBar))
+    monkeypatch.setattr(sys.stderr, "isatty", lambda: True, raising=False)
+    bar = cli._Progress()
+    bar("reading")
+    bar.close()
+    assert ("desc", "reading") in updates and ("update", 1) in updates and updates[-1] == ("close", None)
+    assert "reading" not in capsys.readouterr().err
+    monkeypatch.setattr(sys.stderr, "isatty", lambda: False, raising=False)
+    plain = cli._Progress()
+    plain("solving")
+    assert plain.bar is None and "solving" in capsys.readouterr().err

@@ -271,3 +271,34 @@ def test_fit_a_kinematic_model_with_an_orientation_sensor(tmp_path):
     mot = read_mot(tmp_path / "trial1.mot")
     np.testing.assert_allclose(mot.column("knee.angle"), np.degrees(est["knee.angle"]), atol=1e-9)
     assert "pelvis.t.offset.x" in mot.names and len(paths) >= 7
+
+
+def test_load_model_reads_the_shipped_model_files():
+    """.toml model files (mocap_graph.modelfile): model, x0, prior_std, units and known entries."""
+    from pathlib import Path
+
+    from mocap_graph.modelfile import load_model_file
+
+    files = sorted((Path(__file__).resolve().parents[1] / "mocap_graph" / "models").glob("*.toml"))
+    assert files
+    for f in files:
+        lm = load_model(f)
+        mf = load_model_file(f)
+        assert lm.model.nX == mf.model.nX and lm.units == mf.units
+        np.testing.assert_array_equal(lm.x0, mf.x0)
+        np.testing.assert_array_equal(np.isnan(lm.prior_std), np.isnan(mf.prior_std))
+        n_pos = sum(1 for s in lm.model.sensor_segments if lm.model.sensor[s] == 2)
+        assert len(lm.marker_names) == n_pos
+
+
+def test_load_model_errors(tmp_path):
+    from mocap_graph.errors import DataNotFoundError, ModelError
+
+    with pytest.raises(DataNotFoundError, match="nope.osim"):
+        load_model(tmp_path / "nope.osim")
+    bad = tmp_path / "seg.txt"
+    bad.write_text("0 0 0 0 0\n1 3 2\n", encoding="utf-8")
+    with pytest.raises(ModelError, match="line 2"):
+        load_model(bad)
+    with pytest.raises(OptionError, match="model must be"):
+        load_model(42)
