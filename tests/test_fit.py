@@ -92,6 +92,18 @@ def test_estimate_none_keeps_every_constant(gait):
     np.testing.assert_array_equal(r.trials[0].estimate.X[:, ci], np.tile(lm.x0[ci], (WALK_FRAMES, 1)))
 
 
+def test_estimate_all_calibrates_every_constant(gait):
+    lm, walk, static = gait
+    r = fit(lm, [walk], static=[static], estimate="all")
+    assert r.estimated.all()
+    m = lm.model
+    ci = m.constant_indices
+    kinds = constant_kinds(m)
+    seg = np.array([bool(kinds["segment_length"][i]) for i in ci])
+    assert np.all(r.W_stderr[seg] > 0) and np.max(np.abs(r.W[seg] - lm.x0[ci][seg])) > 1e-4
+    assert r.converged
+
+
 def test_bad_options_are_refused_before_any_work(gait):
     lm, walk, _ = gait
     with pytest.raises(OptionError, match="estimate"):
