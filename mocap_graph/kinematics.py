@@ -29,6 +29,16 @@ angular Jacobian ``Jw_k`` (3 x nX) with ``dR_k = [Jw_k dx]_× R_k``:
 Segment ``k`` depends only on entries of its ancestors, which come earlier in the state, so
 column loops stop at the end of segment ``k``'s own entries.
 
+Coupled entries (:meth:`~mocap_graph.model.KinematicModel.with_couplings`,
+``docs/model-format.md``): before the pass, each dependent entry is computed from its
+independent one, ``x_d = out_scale f(in_scale x_i + in_offset) + out_offset`` (``f`` piecewise
+polynomial), in evaluation order; the pass runs on these values, and a dependent entry's direct
+term above (``R_a e_axis`` of a slide or hinge, ``R_a e_j`` of a translation component) goes,
+times ``∂x_d/∂x_r`` (the product of the slopes down its chain), into the column of the chain's
+free entry ``r``; its own column stays zero. ``J(x) = J_uncoupled(xe) ∂xe/∂x`` exactly. A
+segment's column extent ``x_end`` includes the free entries of its dependents (the knee's
+translations come before the knee angle in the state).
+
 The kernels are compiled with numba (``cache=True``: the first call in a new environment
 compiles for a few seconds, later runs load from the cache).
 """

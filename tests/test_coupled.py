@@ -239,6 +239,35 @@ def test_smoother_gradient_of_coupled_model_matches_finite_differences():
     np.testing.assert_allclose(-np.asarray(eta, float), g, rtol=1e-6, atol=1e-6 * np.abs(g).max())
 
 
+def test_gait_model_jacobian_matches_central_differences(data_dir):
+    """The imported gait model (knee translations coupled to the knee angles) at a random pose:
+    the whole residual Jacobian against central differences; the knee angle's column carries
+    the splines' effect (it differs from the frozen model's)."""
+    from mocap_graph.io import import_osim
+
+    path = data_dir / "opensim_gait2354" / "subject01_simbody.osim"
+    imp = import_osim(path)
+    m = imp.model
+    rng = np.random.default_rng(7)
+    x = imp.x0.copy()
+    free = m.free_time_varying_indices
+    x[free] += rng.uniform(-0.6, 0.6, free.size)
+    x[imp.coordinate("knee_angle_r").state_index] = -1.2
+    y = rng.normal(size=m.nY)
+    J = evaluate_residuals(m, y, x).jacobian[0]
+    assert_jacobian_matches_fd(lambda v: evaluate_residuals(m, y, v, jacobian=False).residual[0], J, x,
+                               rtol=1e-6)
+    with pytest.warns(Warning):
+        frozen = import_osim(path, couplings=False)
+    names, q = imp.state_to_coordinates(x)
+    xf = frozen.coordinates_to_state(names, q)
+    # the same pose apart from the knee translations, the same residual rows
+    assert frozen.model.residual_names == m.residual_names
+    Jf = evaluate_residuals(frozen.model, y, xf).jacobian[0]
+    knee, knee_f = imp.coordinate("knee_angle_r").state_index, frozen.coordinate("knee_angle_r").state_index
+    assert np.abs(J[:, knee] - Jf[:, knee_f]).max() > 1e-3
+
+
 # ----------------------------------------------------------------------------- model rules
 def _small():
     return KinematicModel.from_segments([

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from mocap_graph.errors import MocapGraphWarning
-from mocap_graph.io import import_osim
+from mocap_graph.io import import_osim, read_mot
 from mocap_graph.kinematics import forward_kinematics
 
 osim = pytest.importorskip("opensim")
@@ -83,6 +83,24 @@ def test_subject01_equals_opensim_knee_included(data_dir):
         frozen = import_osim(d / "subject01_simbody.osim", couplings=False)
     err_frozen, _ = _compare(frozen, m, n_random=5, seed=1)
     assert err_frozen.max() > 0.01
+    # at OpenSim's own IK coordinates of the walking trial (knee to 70 degrees of flexion)
+    mot = read_mot(d / "subject01_walk1_ik.mot")
+    state, cs, ms = m.initSystem(), m.getCoordinateSet(), m.getMarkerSet()
+    ref = []
+    for row in mot.values:
+        for n, v in zip(mot.names, row):
+            c = cs.get(n)
+            rot = mot.in_degrees and c.getMotionType() == 1  # 1: rotational
+            c.setValue(state, float(np.deg2rad(v) if rot else v), False)
+        m.realizePosition(state)
+        ref.append([ms.get(n).getLocationInGround(state).to_numpy() for n in imp.marker_names])
+    for ours, limit in ((imp, TOL), (frozen, None)):
+        P = _markers(ours, ours.coordinates_to_state(mot.names, mot.values, in_degrees=mot.in_degrees))
+        err = np.linalg.norm(P - np.array(ref), axis=2)
+        if limit is not None:
+            assert err.max() < limit, err.max()
+        else:  # the frozen knee: the shank and foot markers (measured: median 0.51 mm, max 17.4 mm)
+            assert err.max() > 0.01
 
 
 def test_wu_equals_opensim(data_dir, tmp_path):

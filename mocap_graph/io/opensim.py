@@ -23,18 +23,33 @@ body's frame is then ``C`` composed with the inverse of its offset. In our segme
   or a slide (translation axes) whose state entry is ``k q + b`` (times ``s`` and the length
   unit): the per-coordinate :class:`CoordinateMapping` records this ``scale`` and ``offset``.
   Three translation axes along x, y, z driven by three coordinates become one translation joint.
-- **Approximation**: an axis that is a *non-linear* function of a coordinate (the knee's
-  translation splines in gait2354), or a second linear use of a coordinate already mapped, is
-  frozen at the coordinate's value in ``fix_at`` (default: the coordinate's ``default_value``)
-  and becomes a constant. For gait2354's knee this moves the tibia by up to ~1.5 cm at 70° of
-  flexion (the spline's range over walking). The notes of the import list every such case.
+- **Coupled entries** (``docs/model-format.md``, 'Coupled entries'): an axis that is any other
+  function of a coordinate — a non-linear one (the knee's translation splines in gait2354) or
+  a second linear use of a coordinate already mapped — becomes a slide or hinge whose entry is
+  a :class:`~mocap_graph.model.Coupling` of the coordinate's entry (``out f(q)``, ``q`` from the
+  entry by its mapping, ``f`` the axis function as an exact piecewise polynomial: Constant,
+  LinearFunction, PolynomialFunction, SimmSpline, NaturalCubicSpline (which OpenSim 4 reads as a
+  SimmSpline), PiecewiseLinearFunction, MultiplierFunction). A ``CoordinateCouplerConstraint``
+  with one independent coordinate makes the dependent coordinate's entry a coupling of the
+  independent's (``scale_factor f(q_i)``); axes of the dependent coordinate chain on it. The
+  coupled entries are known (not estimated); every kernel computes them and adds their chain
+  rule into the independent entry's Jacobian column, so the import is exact (1e-14 m against
+  OpenSim at random poses, knee included; ``tests/test_osim_vs_opensim.py``).
+- **What is not exact**: a non-linear axis of a coordinate without an entry of its own (a
+  composition of two functions, e.g. a spline of a coupler's dependent coordinate that drives
+  no linear axis) or a GCVSpline (a smoothing spline, approximated by interpolation) is frozen
+  at the coordinate's value in ``fix_at`` (default: the coordinate's ``default_value``); a
+  coupler with several independent coordinates, or any other constraint, is ignored (its
+  dependent coordinate stays free). All of these are in ``notes`` and in one
+  :class:`~mocap_graph.errors.MocapGraphWarning` naming the joints, axes, constraints and
+  coordinates. ``couplings=False`` freezes every non-linear axis and second use and ignores the
+  constraints (the importer before coupled entries).
 - A ``locked`` coordinate becomes a constant entry (category ``constant``) at its default.
 - Markers are constant translations from their body's segment, carrying a position sensor,
   in the measurement order chosen by ``markers``.
 
 Joints handled: CustomJoint, PinJoint (rotation about z of the joint frames), SliderJoint
 (translation along x), WeldJoint, UniversalJoint (x then y), GimbalJoint (x, y, z).
-Constraints (e.g. CoordinateCouplerConstraint) are ignored and reported in the notes.
 """
 
 from __future__ import annotations
@@ -159,7 +174,7 @@ class CoordinateMapping:
     """How an OpenSim coordinate ``q`` (radians or metres) maps to our state.
 
     ``state = scale * q + offset`` at ``state_index`` (``None`` when the coordinate has no state
-    entry: it only drives frozen, non-linear axes). ``scale`` includes the sign of the axis
+    entry: it drives no linear axis, only coupled or frozen ones). ``scale`` includes the sign of the axis
     alignment and, for translations, the length unit. ``rotational`` tells whether ``q`` is an
     angle (so a .mot in degrees must be converted for it).
     """
@@ -514,8 +529,8 @@ def import_osim(path: str | Path, *, length_unit: str = "m", markers: Sequence[s
     ``length_unit``: unit of our positions (``'m'``, ``'cm'`` or ``'mm'``; OpenSim uses metres).
     ``markers``: the markers to include, in measurement order (default: all, in file order).
     ``marker_set``: a separate MarkerSet XML file (e.g. ``gait2354_Scale_MarkerSet.xml``); its
-    markers replace the model's. ``fix_at``: coordinate -> value (rad or m) at which non-linear
-    transform axes are frozen (default: the coordinate's default value).
+    markers replace the model's. ``fix_at``: coordinate -> value (rad or m) at which the axes
+    that cannot be coupled are frozen (default: the coordinate's default value).
     ``keep_identity_constants``: keep zero translations and identity rotations as constant
     segments (so they can be calibrated); by default they are dropped.
     ``couplings`` (True): transform axes that are functions of a coordinate (splines,
