@@ -249,8 +249,8 @@ def export_osim(result_or_model: Any, template: str | Path | None, path: str | P
 
     ``result_or_model``: a :class:`~mocap_graph.fit.FitResult` of an ``.osim`` model (its
     constants ``W``), or an :class:`~mocap_graph.io.OsimImport` (its ``x0``'s constants).
-    ``template``: the ``.osim`` the model was imported from (None: the import's ``source``). ``path``: the file to write
-    (atomically). ``constants``: overrides the constants, (n_constants,) in
+    ``template``: the ``.osim`` the model was imported from (None: the import's ``source``).
+    ``path``: the file to write (atomically). ``constants``: overrides the constants, (n_constants,) in
     ``model.constant_indices`` order or a full state (nX,), in the model's length unit.
     ``marker_set``: the marker-set XML the model's markers came from; by default the template's
     own markers, else a ``*Marker*.xml`` beside the template.
