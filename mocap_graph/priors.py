@@ -136,9 +136,13 @@ def as_covariance(name: str, mat, n: int, what: str, *, definite: str = "semi") 
 #: Largest ratio of a prior standard deviation (``sqrt`` of the diagonal of ``S0 + R`` on the
 #: estimated entries) to the smallest noise standard deviation (``sqrt`` of V's smallest
 #: eigenvalue) the estimators accept. Beyond it float64 cannot carry the prior next to the
-#: data: the filters' information matrices and GTSAM's elimination became singular (datV 1e-12
-#: or datS 1e10 on the 3-link arm: ratios 2e14 and 5e10; the usual settings are below 1e4).
-MAX_SCALE_RATIO = 1e10
+#: data. Measured on the 3-link arm: GTSAM's elimination in the smoother failed ("Indeterminate
+#: linear system") at ratio 2e8 (datV 1e-6) and 5e9 (datS 1e8) and worked at 5e7 (datS 1e6);
+#: the filters' matrices became singular at 5e9; the issue's datV 1e-12 and datS 1e10 are 2e14
+#: and 5e11. The usual settings are below 1e4. A bound, not a guarantee: below it the
+#: smoother's elimination can still fail (datV 1e-4 on a 40-frame arm trial, ratio 2e6) and
+#: the filters can still meet a singular frame (then named in a DataShapeError).
+MAX_SCALE_RATIO = 1e7
 
 
 def check_scales(model: KinematicModel, priors: Priors, entries) -> None:

@@ -117,15 +117,19 @@ def test_smoother_with_zero_prior_covariance(arm):
         mg.smooth(setup.model, sim.Y, p)
 
 
-def test_moderate_scale_ratio_still_works(arm):
-    """Just inside the bound the filters give a finite answer (the check is not too strict
-    for ordinary settings: datV 1e-4 against a prior std of 20, ratio 2e6)."""
+@pytest.mark.parametrize("name", ["gn", "ekf"])
+def test_moderate_scale_ratio_still_works(arm, name):
+    """Inside the bound the filters give a finite answer (the check is not too strict for
+    unusual but sane settings: datV 1e-4 against a prior std of 20, ratio 2e6). The smoother
+    is not included: on this 40-frame trial GTSAM's elimination still reports an
+    "Indeterminate linear system" (a RuntimeError from smoother.py) at this ratio."""
     setup, sim, pr = arm
     p = compressed_priors(setup.model, setup.dt, setup.datS, setup.datR, 1e-4, setup.ratio, x0=pr.x0)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", MocapGraphWarning)
-        est = mg.gauss_newton_filter(setup.model, sim.Y, p)
-    assert np.all(np.isfinite(est.X))
+        est = ESTIMATORS[name](setup.model, sim.Y, p)
+    est = est.estimates[0] if name == "smooth" else est
+    assert np.all(np.isfinite(est.X)) and np.all(np.isfinite(est.Err))
 
 
 # ---------------------------------------------------------------------------- complex / non-numeric
