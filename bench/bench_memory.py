@@ -13,6 +13,17 @@ depend on the machine's allocator only a little, but they take a while at 100 00
 ``tests/test_hostile_inputs.py`` checks that the compact and dense paths give the same numbers.
 
     python bench/bench_memory.py [--frames 100000]
+
+Measured on the shared 2-core machine (loaded), five-finger hand (nR = 63), 2% of the markers
+missing, commit ef8014f:
+
+    frames   V                                   held after create   peak     objective
+    20 000   diagonal                              10.2 MB            82 MB
+             per-sensor, compact (now)              3.5 MB            83 MB    727078.5028
+             per-sensor, dense (before)           635.1 MB           707 MB    727078.5028
+    100 000  diagonal                              50.5 MB           410 MB
+             per-sensor, compact (now)             16.9 MB           412 MB    3636663.077
+             per-sensor, dense (before)          3175.3 MB          3534 MB    3636663.077
 """
 
 from __future__ import annotations
