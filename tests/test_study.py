@@ -26,6 +26,11 @@ def serial(study, tmp_path_factory):
     return run_study(study, out, client="serial", report=True)
 
 
+async def _die() -> None:
+    """Run on a worker's event loop: the worker process dies at once (as if killed)."""
+    os._exit(1)
+
+
 def _npz(path: Path) -> dict[str, np.ndarray]:
     with np.load(path) as z:
         return {k: z[k] for k in z.files}
@@ -128,7 +133,7 @@ def test_local_cluster_same_bits_contained_failures_and_a_killed_worker(serial, 
             busy = [w for w, tasks in client.processing().items() if tasks]
             if busy:
                 killed.set()
-                client.run(os._exit, 1, workers=busy[:1], wait=False)
+                client.run(_die, workers=busy[:1], wait=False)
 
         res2 = run_study(study, tmp_path / "dask2", client=client, retries=2, progress=kill_one)
         assert killed.is_set()
