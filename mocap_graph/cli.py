@@ -493,6 +493,42 @@ def cmd_compare(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def cmd_batch(args: argparse.Namespace) -> int:
+    from .study import read_manifest, run_study
+
+    man = read_manifest(args.manifest)  # every key and input file checked before any work
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        from .errors import OptionError
+
+        raise OptionError(f"--out {out}: exists and is not a folder")
+    client: Any = "serial" if args.serial else args.scheduler
+    res = run_study(man, out, client=client, retries=args.retries, progress=_progress)
+    ok = sum(r["status"] == "ok" for r in res.rows)
+    print(f"{man.name}: {len(man.subjects)} subjects, {len(res.rows)} trials: {ok} ok, "
+          f"{len(res.rows) - ok} failed; ran {len(res.ran)}, skipped {len(res.skipped)} (unchanged); "
+          f"{res.seconds:.1f} s")
+    for r in res.rows:
+        if r["status"] != "ok":
+            print(f"  failed: {r['subject']}/{r['trial']}: {r['error']}")
+    for f in res.files:
+        print(f"wrote {f}")
+    return EXIT_OK if not res.failed else EXIT_INPUT
+
+
+_BATCH_EPILOG = """examples:
+  mocap-graph batch study.toml --out results
+      every subject on a local Dask cluster (one single-threaded worker per core)
+  mocap-graph batch study.toml --out results --scheduler tcp://10.0.0.5:8786
+      on an existing Dask cluster (the workers must see the files)
+  mocap-graph batch study.toml --out results --serial
+      in this process, no Dask
+
+The manifest format is in docs/study.md. A rerun skips subjects whose inputs, options and package
+version are unchanged. exit codes: 0 all ok, 2 bad manifest or some subjects failed (listed),
+1 internal error."""
+
+
 _FIT_EPILOG = """examples:
   mocap-graph fit subject01_simbody.osim subject01_walk1.trc --static subject01_static.trc
       OpenSim's gait tutorial: marker offsets calibrated on both trials, results in ./fit_out
@@ -575,6 +611,17 @@ def build_parser() -> argparse.ArgumentParser:
                         formatter_class=argparse.RawDescriptionHelpFormatter)
     _add_fit_options(cp, full=False)
     cp.set_defaults(func=cmd_compare)
+    b = sub.add_parser("batch", help="a whole study (manifest) on Dask or serially, resumable",
+                       description="Run every subject of the study MANIFEST (TOML): one calibration per "
+                                   "subject, a study table (CSV, Parquet) and a summary page in --out.",
+                       epilog=_BATCH_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    b.add_argument("manifest", help="study manifest (.toml, docs/study.md)")
+    b.add_argument("--out", default="study_out", metavar="DIR", help="output folder (default %(default)s)")
+    b.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="address of an existing Dask scheduler (default: start a local cluster)")
+    b.add_argument("--serial", action="store_true", help="run in this process, without Dask")
+    b.add_argument("--retries", type=int, default=1, help="re-runs of a task that crashed or lost its worker")
+    b.set_defaults(func=cmd_batch)
     return p
 
 

@@ -172,3 +172,30 @@ def test_manifest_errors_name_file_line_and_subject(tmp_path, study):
     assert "not valid TOML" in bad("[[subject]\n")
     with pytest.raises(OptionError, match="retries"):
         run_study(study, tmp_path / "o", client="serial", retries=-1)
+
+
+def test_cli_batch_runs_resumes_and_reports_bad_manifests(tmp_path):
+    import subprocess
+    import sys
+
+    exe = Path(sys.executable).parent / "mocap-graph"
+    found = str(exe) if exe.exists() else shutil.which("mocap-graph")
+    assert found, "the mocap-graph console script is not installed"
+    man = write_synthetic_study(tmp_path / "s", n_subjects=2, n_trials=1, frames=60, seed=5)
+
+    def run(*args: str) -> subprocess.CompletedProcess:
+        return subprocess.run([found, "batch", *args], capture_output=True, text=True, timeout=900)
+
+    r = run(str(man), "--out", str(tmp_path / "o"), "--serial")
+    assert r.returncode == 0, r.stderr
+    assert "2 trials: 2 ok, 0 failed; ran 2, skipped 0" in r.stdout
+    assert (tmp_path / "o" / "study.csv").read_text(encoding="utf-8").startswith(",".join(COLUMNS))
+    r = run(str(man), "--out", str(tmp_path / "o"), "--serial")
+    assert r.returncode == 0 and "ran 0, skipped 2" in r.stdout
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[[subject]]\nid = "A"\nmodel = "missing.toml"\ntrials = ["t.trc"]\n', encoding="utf-8")
+    r = run(str(bad), "--out", str(tmp_path / "o2"), "--serial")
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error:") and "bad.toml, line 3" in lines[0]
+    assert not (tmp_path / "o2").exists()  # checked before any work
