@@ -268,6 +268,26 @@ def test_gait_model_jacobian_matches_central_differences(data_dir):
     assert np.abs(J[:, knee] - Jf[:, knee_f]).max() > 1e-3
 
 
+def test_observability_of_a_coupled_hinge(load_ref):
+    """The hand's seg9 hinge coupled to seg7's by a spline: seg9's angle is no longer a test-1
+    parameter, and the null direction it absorbed (seg17's offset turned about seg9's axis) is
+    gone, as for a locked hinge (tests/test_known.py); seg22's remains."""
+    from mocap_graph.observability import observability
+
+    hand = KinematicModel.from_segment_matrix(load_ref("ref_hand")["segment"])
+    parms = np.random.default_rng(7).normal(0, 20, hand.nW)
+    base = observability(hand, parms=parms, seed=11)
+    assert base.full.dimension == 2
+    f = _simm_spline(np.array([-2, -1, 0, 1, 2.0]), np.array([-1.5, -0.8, 0.1, 0.7, 1.6]))
+    k = hand.with_couplings([Coupling("seg9.angle", "seg7.angle", f)])
+    rep = observability(k, parms=parms, seed=11)
+    assert "seg9.angle" not in rep.estimation.parameter_names
+    assert len(rep.estimation.parameter_names) == hand.nP - 1
+    assert rep.full.dimension == 1
+    (d,) = rep.full.directions
+    assert set(d.names) == {"seg22.offset.y", "seg22.offset.z"} and d.compensation_names == ("seg16.angle",)
+
+
 # ----------------------------------------------------------------------------- model rules
 def _small():
     return KinematicModel.from_segments([

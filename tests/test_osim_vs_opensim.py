@@ -225,6 +225,7 @@ def test_every_coupled_case_equals_opensim(tmp_path):
         return {"c": c, "d": d}
 
     assert {c.name for c in imp.coordinates if c.coupled} == {"c", "d"}
+    assert [c.name for c in imp.mapped_coordinates] == ["a", "t"]
     # a (hinge), t (slide), and 7 coupled entries: 2 splines and a cubic of a, the second use
     # of t, c and d (the constraints), d's spline and d's scaled second use
     assert imp.model.free_time_varying_indices.size == 2 and len(imp.model.couplings) == 8
@@ -232,6 +233,12 @@ def test_every_coupled_case_equals_opensim(tmp_path):
     assert err.max() < TOL, err
     # the constraint coordinates move with a (so the comparison exercises them)
     assert abs(vals["c"]) > 0.05 and abs(vals["d"]) > 0.05
+    # state -> coordinates gives the coupled ones from a, whatever their entries hold
+    X = imp.coordinates_to_state(["a", "t"], np.array([[vals["a"], vals["t"]]]))
+    X[0, imp.coordinate("c").state_index] = 99.0
+    names, q = imp.state_to_coordinates(X)
+    got = dict(zip(names, q[0]))
+    assert got["c"] == pytest.approx(vals["c"], abs=1e-12) and got["d"] == pytest.approx(vals["d"], abs=1e-12)
 
 
 def test_what_is_not_represented_is_one_warning(tmp_path):

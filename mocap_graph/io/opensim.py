@@ -231,8 +231,9 @@ class OsimImport:
 
     @property
     def mapped_coordinates(self) -> tuple[CoordinateMapping, ...]:
-        """Coordinates that have a time-varying state entry (free, not locked)."""
-        return tuple(c for c in self.coordinates if c.state_index is not None and not c.locked)
+        """Coordinates that have a time-varying state entry (free: not locked, not coupled)."""
+        return tuple(c for c in self.coordinates if c.state_index is not None and not c.locked
+                     and not c.coupled)
 
     def coordinates_to_state(self, names: Sequence[str], values, *, in_degrees: bool = False,
                              base=None) -> np.ndarray:
@@ -254,8 +255,12 @@ class OsimImport:
         return self.model.apply_couplings(X) if self.model.couplings else X
 
     def state_to_coordinates(self, X, *, in_degrees: bool = False) -> tuple[tuple[str, ...], np.ndarray]:
-        """(names, values (T, n)) of the coordinates that have a state entry, from states X."""
+        """(names, values (T, n)) of the coordinates that have a state entry, from states X
+        (coupled coordinates from their independents, whatever ``X`` holds in their entries:
+        estimators leave those at ``x0``)."""
         X = np.atleast_2d(np.asarray(X, float))
+        if self.model.couplings:
+            X = self.model.apply_couplings(X)
         cs = [c for c in self.coordinates if c.state_index is not None]
         vals = np.column_stack([c.from_state(X[:, c.state_index], in_degrees) for c in cs]) if cs \
             else np.zeros((X.shape[0], 0))
