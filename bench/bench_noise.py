@@ -53,16 +53,17 @@ def _timed(f):
 
 
 def _em_row(name: str, est, t_em: float, t_solve: float) -> dict:
-    per_it = est.info["seconds"][1:]
+    per_it = est.info["seconds"][1:]  # [0] is the first E-step at the starting noise
     return {"problem": name, "em_seconds": t_em, "em_iterations": est.iterations,
             "em_seconds_per_iteration": float(np.mean(per_it)) if per_it else float("nan"),
-            "smoother_seconds": t_solve,
+            "smoother_seconds": t_solve, "e_steps": est.info["e_steps"],
+            "em_seconds_per_e_step": est.info["em_seconds"] / max(est.info["e_steps"], 1),
             "iteration_over_solve": (float(np.mean(per_it)) / t_solve) if per_it else float("nan"),
             "converged": bool(est.converged), "log_likelihood": est.log_likelihood,
             "halvings": est.info["halvings"], "steps": est.info["steps"]}
 
 
-def bench_hand(frames: int) -> dict:
+def bench_hand(frames: int, uncertainty: str = "curvature") -> dict:
     from mocap_graph.data import load_mat
 
     seg = load_mat("reference/ref_hand.mat")["segment"]
@@ -74,7 +75,7 @@ def bench_hand(frames: int) -> dict:
     mg.smooth(m, Y_train[:50], original)  # compile
     before, t_solve = _timed(lambda: mg.smooth(m, Y_train, original))
     at50 = mg.smooth(m, Y_train, ratio50)
-    est, t_em = _timed(lambda: estimate_noise(m, Y_train, original, uncertainty="curvature"))
+    est, t_em = _timed(lambda: estimate_noise(m, Y_train, original, uncertainty=uncertainty))
     row = _em_row(f"hand_recording_{Y.shape[0]}", est, t_em, t_solve)
     errs = {k: prediction_errors(r.estimate, Y, mask).summary()
             for k, r in (("original", before), ("ratio50", at50), ("estimated", est.result))}
@@ -166,6 +167,8 @@ def main(argv=None) -> int:
     ap.add_argument("--synthetic-frames", type=int, default=10000)
     ap.add_argument("--synthetic-model", choices=("arm", "hand"), default="arm")
     ap.add_argument("--skip-hand", action="store_true")
+    ap.add_argument("--hand-uncertainty", choices=("curvature", "none"), default="curvature",
+                    help="standard errors of the hand's estimated noise (curvature: one E-step per parameter)")
     ap.add_argument("--study", type=int, default=0, help="seeds of the recovery study (0: none)")
     ap.add_argument("--study-model", choices=("arm", "hand"), default="arm")
     ap.add_argument("--study-frames", type=int, default=1000)
@@ -177,14 +180,16 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     rows = []
     if not args.skip_hand:
-        rows.append(bench_hand(args.hand_frames))
+        rows.append(bench_hand(args.hand_frames, args.hand_uncertainty))
     if args.synthetic_frames:
         rows.append(bench_synthetic(args.synthetic_model, args.synthetic_frames))
     studies = [study(args.study_model, args.study_frames, args.study)] if args.study else []
-    print(f"{'problem':<26} {'solve s':>8} {'EM s':>8} {'iters':>6} {'s/iter':>7} {'iter/solve':>10} conv")
+    print(f"{'problem':<26} {'solve s':>8} {'EM s':>8} {'iters':>6} {'E-steps':>7} {'s/iter':>7} {'s/E-step':>8} "
+          f"{'iter/solve':>10} conv")
     for r in rows:
         print(f"{r['problem']:<26} {r['smoother_seconds']:>8.2f} {r['em_seconds']:>8.1f} {r['em_iterations']:>6d} "
-              f"{r['em_seconds_per_iteration']:>7.2f} {r['iteration_over_solve']:>10.2f} {r['converged']}")
+              f"{r['e_steps']:>7d} {r['em_seconds_per_iteration']:>7.2f} {r['em_seconds_per_e_step']:>8.2f} "
+              f"{r['iteration_over_solve']:>10.2f} {r['converged']}")
         if "withheld" in r:
             for k, s in r["withheld"].items():
                 print(f"  withheld markers, {k:<10}: RMS {s['rms']:.3f} mm, median {s['median']:.3f} mm (n={int(s['n'])})")

@@ -387,7 +387,10 @@ def estimate_noise(model: KinematicModel, Ys, priors: Priors, *, per: str = "sen
     em_cfg = replace(cfg, outliers=None, robust=None, warn=False, marginals=False, verbose=False, callback=None)
     n_obs = 1.0
 
+    n_estep = [0]
+
     def solve(theta: _Theta, Y_use: list[np.ndarray], X_init) -> tuple[SmootherResult, _Stats]:
+        n_estep[0] += 1
         prob = GraphProblem.create(model, Y_use, lay.priors_of(theta), mode=mode, rotations=cfg.rotations)
         res = solve_problem(prob, em_cfg, X_init)
         Xp = [e.X[:, prob.p_idx] for e in res.estimates]
@@ -504,6 +507,7 @@ def estimate_noise(model: KinematicModel, Ys, priors: Priors, *, per: str = "sen
         if cfg.outliers is not None:
             notes.append(f"the outlier set was still changing after {outlier_rounds} EM rounds")
     t_em = time.perf_counter() - t_start
+    em_esteps = n_estep[0]
     assert st is not None
     est_priors = lay.priors_of(th)
     # the answer at the estimated noise, with the user's options on all the data
@@ -556,6 +560,7 @@ def estimate_noise(model: KinematicModel, Ys, priors: Priors, *, per: str = "sen
         for msg in notes:
             warnings.warn(msg, MocapGraphWarning, stacklevel=2)
     info = {"round": rounds, "halvings": halvings, "steps": steps, "seconds": seconds, "em_seconds": t_em,
+            "e_steps": em_esteps,
             "stalled": stalled, "outliers": masks, "n_observed_rows": n_obs}
     return NoiseEstimate(sensor_std, drift_std, sensor_se, drift_se, uncertainty, est_priors, history,
                          final, standardized, converged, notes, info)
