@@ -268,6 +268,34 @@ def test_gait_model_jacobian_matches_central_differences(data_dir):
     assert np.abs(J[:, knee] - Jf[:, knee_f]).max() > 1e-3
 
 
+@pytest.mark.parametrize("rotations", ["additive", "manifold"])
+def test_custom_factor_graph_of_coupled_model_equals_bulk_linearisation(rotations):
+    """GTSAM's linearisation of the CustomFactor graph equals the bulk one on a coupled model
+    (the same check as tests/test_graph_factors.py, with couplings)."""
+    from test_graph_factors import chart_transform, information
+
+    from mocap_graph.graph.factors import build_nonlinear_graph
+
+    m, mc, rng = _coupled_model(6)
+    pr = compressed_priors(mc, 0.05, [1.0, 2.0], [0.0, 2.0], 0.3, 2.0)
+    x_true = rng.normal(size=mc.nX) * 0.4
+    sim = simulate(mc, 4, x_base=x_true, motion_std=0.2, dt=0.02, position_noise=0.05,
+                   angle_noise=0.02, seed=rng)
+    prob = GraphProblem.create(mc, [sim.Y], Priors(x_true, pr.S0, pr.R, pr.V), mode=3, rotations=rotations)
+    Xp, w = prob.initial_values([sim.X_true])
+    Xp = [Xp[0] + 0.1 * rng.normal(size=Xp[0].shape)]
+    w = w + 0.1 * rng.normal(size=w.shape)
+    graph, values = build_nonlinear_graph(prob, Xp, w)
+    o = prob.ordering()
+    T = chart_transform(prob, Xp, w)
+    H1, g1 = information(graph.linearize(values), o)
+    H2, g2 = information(prob.linearize(Xp, w), o)
+    H2, g2 = T.T @ H2 @ T, T.T @ g2
+    np.testing.assert_allclose(H1, H2, rtol=1e-10, atol=1e-10 * np.abs(H1).max())
+    np.testing.assert_allclose(g1, g2, rtol=1e-10, atol=1e-10 * max(1, np.abs(g1).max()))
+    assert graph.error(values) == pytest.approx(prob.objective(Xp, w), rel=1e-12)
+
+
 def test_observability_of_a_coupled_hinge(load_ref):
     """The hand's seg9 hinge coupled to seg7's by a spline: seg9's angle is no longer a test-1
     parameter, and the null direction it absorbed (seg17's offset turned about seg9's axis) is

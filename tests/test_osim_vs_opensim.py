@@ -14,8 +14,10 @@ import numpy as np
 import pytest
 
 from mocap_graph.errors import MocapGraphWarning
+from mocap_graph.graph import SmootherConfig, smooth
 from mocap_graph.io import import_osim, read_mot
 from mocap_graph.kinematics import forward_kinematics
+from mocap_graph.priors import Priors
 
 osim = pytest.importorskip("opensim")
 
@@ -101,6 +103,26 @@ def test_subject01_equals_opensim_knee_included(data_dir):
             assert err.max() < limit, err.max()
         else:  # the frozen knee: the shank and foot markers (measured: median 0.51 mm, max 17.4 mm)
             assert err.max() > 0.01
+    # our smoother on OpenSim's own markers there gives back OpenSim's coordinates (measured:
+    # 0.010 deg RMS at most, the Brownian prior's smoothing); with the frozen knee the fit
+    # differs by 0.40 (knee), 0.90 (ankle), 0.84 deg RMS (hip flexion)
+    Y = np.array(ref).reshape(len(ref), -1)
+    rms = {}
+    for ours in (imp, frozen):
+        mod = ours.model
+        X_ik = ours.coordinates_to_state(mot.names, mot.values, in_degrees=mot.in_degrees)
+        tv = mod.free_time_varying_indices
+        S0 = np.zeros((mod.nX, mod.nX))
+        S0[tv, tv] = 0.1**2
+        R = np.zeros((mod.nX, mod.nX))
+        R[tv, tv] = 0.05**2
+        est = smooth(mod, Y, Priors(X_ik[0], S0, R, np.eye(mod.nY) * 1e-6), mode=1,
+                     config=SmootherConfig(outliers=None))
+        names, q = ours.state_to_coordinates(est.estimates[0].X, in_degrees=True)
+        rms[ours is imp] = {n: float(np.sqrt(np.mean((q[:, names.index(n)] - mot.values[:, j]) ** 2)))
+                            for j, n in enumerate(mot.names) if ours.coordinate(n).rotational}
+    assert max(rms[True].values()) < 0.05, rms[True]
+    assert rms[False]["knee_angle_r"] > 0.2 and rms[False]["ankle_angle_r"] > 0.5, rms[False]
 
 
 def test_wu_equals_opensim(data_dir, tmp_path):
