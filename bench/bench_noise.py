@@ -118,12 +118,13 @@ def synthetic(model_name: str, frames: int, seed: int = 0):
     return m, sim, drift, ss, pr
 
 
-def bench_synthetic(model_name: str, frames: int) -> dict:
+def bench_synthetic(model_name: str, frames: int, max_iterations: int = 100) -> dict:
     m, sim, drift, ss, pr = synthetic(model_name, frames)
     mg.smooth(m, sim.Y[:50], pr)  # compile
     _, t_solve = _timed(lambda: mg.smooth(m, sim.Y, pr))
-    est, t_em = _timed(lambda: estimate_noise(m, sim.Y, pr, uncertainty="none"))
+    est, t_em = _timed(lambda: estimate_noise(m, sim.Y, pr, uncertainty="none", max_iterations=max_iterations))
     row = _em_row(f"{model_name}_synthetic_{frames}", est, t_em, t_solve)
+    row["max_iterations"] = max_iterations
     p = est.result.problem.p_idx
     row["sensor_ratio"] = {n: est.sensor_std[n] / s for n, s in zip(m.sensor_names(), ss)}
     row["drift_ratio"] = {m.state_names[i]: est.drift_std[m.state_names[i]] / drift[i] for i in p}
@@ -166,6 +167,8 @@ def main(argv=None) -> int:
     ap.add_argument("--hand-frames", type=int, default=1000)
     ap.add_argument("--synthetic-frames", type=int, default=10000)
     ap.add_argument("--synthetic-model", choices=("arm", "hand"), default="arm")
+    ap.add_argument("--synthetic-max-iterations", type=int, default=100,
+                    help="EM iterations at most on the synthetic trial (a few suffice for the time per iteration)")
     ap.add_argument("--skip-hand", action="store_true")
     ap.add_argument("--hand-uncertainty", choices=("curvature", "none"), default="curvature",
                     help="standard errors of the hand's estimated noise (curvature: one E-step per parameter)")
@@ -179,10 +182,20 @@ def main(argv=None) -> int:
     warnings.simplefilter("ignore", MocapGraphWarning)
     t0 = time.perf_counter()
     rows = []
+    partial = Path(args.out).with_suffix(".partial.jsonl")
+    partial.parent.mkdir(parents=True, exist_ok=True)
+
+    def keep(row: dict) -> None:  # each row as soon as it is measured
+        with partial.open("a") as fh:
+            fh.write(json.dumps(row, default=float) + "\n")
+        print(f"measured {row['problem']}", flush=True)
+
     if not args.skip_hand:
         rows.append(bench_hand(args.hand_frames, args.hand_uncertainty))
+        keep(rows[-1])
     if args.synthetic_frames:
-        rows.append(bench_synthetic(args.synthetic_model, args.synthetic_frames))
+        rows.append(bench_synthetic(args.synthetic_model, args.synthetic_frames, args.synthetic_max_iterations))
+        keep(rows[-1])
     studies = [study(args.study_model, args.study_frames, args.study)] if args.study else []
     print(f"{'problem':<26} {'solve s':>8} {'EM s':>8} {'iters':>6} {'E-steps':>7} {'s/iter':>7} {'s/E-step':>8} "
           f"{'iter/solve':>10} conv")
