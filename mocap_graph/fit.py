@@ -17,10 +17,12 @@
 ``estimate`` — which constants the data may change (what the lower-level ``mode`` argument of
 the estimators, 1 time-varying / 2 constants / 3 both, cannot say on its own):
 
-- ``"markers"`` (default): the marker offsets on their segments only; every other constant
-  (segment lengths, joint locations and orientations) is *known*, kept at the model's value.
+- ``"markers"`` (default): the marker offsets on their segments only (except those of the
+  markers on the root body and on end bodies, which joint angles would absorb: docs/fit.md);
+  every other constant (segment lengths, joint locations and orientations) is *known*, kept at
+  the model's value.
   This is right for a model already scaled to the subject (OpenSim's ``subject01_simbody.osim``):
-  re-calibrating its 162 skeletal constants from one session is neither needed nor well posed;
+  re-calibrating its skeletal constants from one session is neither needed nor well posed;
 - ``"all"``: every constant is estimated (an unscaled model, with care: see the least-identified
   directions of the summary);
 - ``"none"``: no constant is estimated (inverse kinematics with the model as given).
@@ -447,6 +449,39 @@ def _known_model(model: KinematicModel, known: np.ndarray) -> tuple[KinematicMod
     return model, False
 
 
+#: Keep the offsets of the markers on end bodies (no marker-carrying body below them) known
+#: under ``estimate="markers"``, as well as the root body's (docs/fit.md, 'Which offsets').
+LEAF_MARKERS_KNOWN = True
+
+
+def _gauge_markers(model: KinematicModel, *, leaf_bodies: bool = True) -> np.ndarray:
+    """Markers (measurement order) whose offsets cannot be told from their body's joint angles:
+    those on the root body (its pose is free), and with ``leaf_bodies`` those on an end body —
+    one with no marker below it other than its own (turning its joint and its markers' offsets
+    the other way moves no marker). Sorted."""
+    from .initial_pose import _children, marker_segments, root_body
+
+    msegs = marker_segments(model)
+    _, _, own = root_body(model)
+    out = {int(j) for j in own}
+    if leaf_bodies:
+        kids = _children(model)
+        is_marker = np.zeros(model.n_segments, bool)
+        is_marker[msegs] = True
+        order = [k for k in range(model.n_segments) if model.parent[k] < 0]
+        for k in order:
+            order.extend(kids[k])
+        n_below = np.zeros(model.n_segments, int)  # marker segments in the subtree, k included
+        for k in reversed(order):
+            n_below[k] = int(is_marker[k]) + sum(int(n_below[c]) for c in kids[k])
+        for j, s in enumerate(msegs):
+            b = int(model.parent[s])
+            direct = sum(1 for c in kids[b] if is_marker[c] and not kids[c])
+            if b >= 0 and n_below[b] == direct:
+                out.add(j)
+    return np.array(sorted(out), int)
+
+
 def _weakest(names: Sequence[str], prior_cov: np.ndarray, post_cov: np.ndarray, n: int = 5) -> list:
     """Least-identified directions: eigen-directions of the prior-whitened posterior covariance
     ``D⁻¹ Σ D⁻¹`` (``D`` the prior std) with the largest eigenvalues; each as
@@ -603,20 +638,16 @@ def fit(model: Any, trials: Any, *, static: Any = None, mapping: Any = None, met
     const = m0.state_type == Category.CONSTANT
     if estimate == "markers":
         known = const & ~kinds["marker_offset"]
-        # the root body's markers define where the skeleton is: estimating their offsets with
-        # the root's pose leaves a rotation of the root about its joints free (gait2354: the
-        # pelvis tilts about the hip axis while both hips and the lumbar joint compensate), and
-        # any misfit elsewhere drives the fit along it (measured: 50 deg of pelvis tilt)
-        from .initial_pose import marker_segments, root_body
+        from .initial_pose import marker_segments
 
-        body, _, own = root_body(m0)
-        msegs = marker_segments(m0)
-        for j in own:
-            k = int(msegs[j])
+        kept = _gauge_markers(m0, leaf_bodies=LEAF_MARKERS_KNOWN)
+        for j in kept:
+            k = int(marker_segments(m0)[j])
             known[int(m0.x_start[k]):int(m0.x_start[k] + m0.x_size[k])] = True
-        if own.size:
-            notes.append(f"offsets of the root body's markers kept at the model's values: "
-                         f"{', '.join(lm.marker_names[j] for j in own)}")
+        if kept.size:
+            notes.append(f"offsets kept at the model's values (markers of the root body"
+                         f"{' and of end bodies' if LEAF_MARKERS_KNOWN else ''}, see docs/fit.md): "
+                         f"{', '.join(lm.marker_names[j] for j in kept)}")
     elif estimate == "none":
         known = const.copy()
     else:

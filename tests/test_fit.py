@@ -49,11 +49,14 @@ def test_default_estimates_marker_offsets_only_on_both_trials(gait, default_fit)
     m = lm.model
     ci = m.constant_indices
     kinds = constant_kinds(m)
-    root_markers = {"R.ASIS", "L.ASIS", "V.Sacral"}
-    expect = np.array([bool(kinds["marker_offset"][i]) and m.state_names[i].split(".offset")[0] not in root_markers
+    # kept: the root body's (pelvis) markers and those of the end bodies (torso, feet)
+    kept = {"R.ASIS", "L.ASIS", "V.Sacral", "Sternum", "R.Acromium", "L.Acromium", "Top.Head"} | {
+        f"{side}.{name}" for side in "RL" for name in ("Heel", "Midfoot.Sup", "Midfoot.Lat", "Toe.Lat",
+                                                      "Toe.Med", "Toe.Tip")}
+    expect = np.array([bool(kinds["marker_offset"][i]) and m.state_names[i].split(".offset")[0] not in kept
                        for i in ci])
     np.testing.assert_array_equal(r.estimated, expect)
-    assert expect.sum() == 3 * (len(lm.marker_names) - 3)
+    assert expect.sum() == 3 * (len(lm.marker_names) - len(kept)) == 60
     # known constants are exactly the model's; estimated ones moved, with a standard error
     # between 0 and the prior's 20 mm
     np.testing.assert_array_equal(r.W[~r.estimated], lm.x0[ci][~r.estimated])
@@ -225,8 +228,8 @@ def test_write_outputs_read_back_by_us_and_by_opensim(default_fit, tmp_path):
     # calibration: all constants, the estimated ones with their standard errors
     cal = json.loads((out / "calibration.json").read_text(encoding="utf-8"))
     assert len(cal["constants"]) == len(r.constants)
-    row = next(c for c in cal["constants"] if c["name"] == "Sternum.offset.x")
-    k = r.constants.index("Sternum.offset.x")
+    row = next(c for c in cal["constants"] if c["name"] == "R.Thigh.Upper.offset.x")
+    k = r.constants.index("R.Thigh.Upper.offset.x")
     assert row["estimated"] and row["value"] == pytest.approx(r.W[k]) and row["stderr"] == pytest.approx(r.W_stderr[k])
     assert cal["least_identified"] and cal["least_identified"][0]["direction"]
     npz = np.load(out / "fit.npz")
