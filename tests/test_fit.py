@@ -317,3 +317,26 @@ def test_load_model_errors(tmp_path):
         load_model(bad)
     with pytest.raises(OptionError, match="model must be"):
         load_model(42)
+
+
+def test_z_up_c3d_fits_without_options(gait, walk_fit, tmp_path):
+    """The issue's case: a z-up C3D (written with ezc3d, in mm) and a y-up OpenSim model."""
+    ezc3d = pytest.importorskip("ezc3d")
+    lm, walk, _ = gait
+    P = walk.positions() @ np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]]).T  # y up -> z up
+    c = ezc3d.c3d()
+    c["parameters"]["POINT"]["RATE"]["value"] = [walk.rate]
+    c["parameters"]["POINT"]["LABELS"]["value"] = list(walk.labels)
+    c.add_parameter("POINT", "UNITS", ["mm"])
+    pts = np.ones((4, walk.n_markers, walk.n_frames))
+    pts[:3] = np.nan_to_num(P, nan=0.0).transpose(2, 1, 0)  # 0 0 0: a gap, as C3D exporters write it
+    c["data"]["points"] = pts
+    path = tmp_path / "walk_zup.c3d"
+    c.write(str(path))
+    r = fit(lm, path)
+    notes = " ".join(r.notes)
+    assert "up axis z" in notes and "units converted from mm" in notes
+    a, _ = _coords(r)
+    b, _ = _coords(walk_fit)
+    for n in ("hip_flexion_r", "knee_angle_r", "ankle_angle_l"):
+        np.testing.assert_allclose(a[n], b[n], atol=1e-3)  # degrees; the C3D holds float32
