@@ -40,7 +40,13 @@ segment's column extent ``x_end`` includes the free entries of its dependents (t
 translations come before the knee angle in the state).
 
 The kernels are compiled with numba (``cache=True``: the first call in a new environment
-compiles for a few seconds, later runs load from the cache).
+compiles for a few seconds, later runs load from the cache). numba's cache checks only the
+file a kernel is defined in: after editing this file, the cached kernels of ``residuals.py``
+and ``filters.py`` (which compile ``_forward`` into themselves) keep the old code until their
+own files change; run with ``NUMBA_CACHE_DIR`` set to an empty folder, or delete
+``mocap_graph/__pycache__/*.nb*``, to test an edit here (measured: a deliberate error in
+``_column`` went unnoticed by tests/test_coupled.py through the stale cache, and was caught with
+a fresh one).
 """
 
 from __future__ import annotations
