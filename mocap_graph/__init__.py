@@ -2,7 +2,8 @@
 capture, with calibrated uncertainty (after Todorov 2007), on a GTSAM factor graph.
 
 Pipeline: model -> kinematics -> residuals -> priors -> estimators (filters, graph smoother,
-incremental) -> observability -> results. The original toolbox's functions are in
+incremental) -> observability -> results; on top of it, :func:`fit` (a lab's files to results)
+and :func:`run_study` (many subjects, on Dask). The original toolbox's functions are in
 :mod:`mocap_graph.compat`.
 """
 
@@ -16,6 +17,10 @@ from .errors import ModelError as ModelError
 from .errors import OptionError as OptionError
 from .errors import OsimFormatError as OsimFormatError
 from .filters import FilterConfig as FilterConfig
+from .fit import FitResult as FitResult
+from .fit import compare as compare
+from .fit import fit as fit
+from .fit import load_model as load_model
 from .filters import extended_kalman_filter as extended_kalman_filter
 from .filters import gauss_newton_filter as gauss_newton_filter
 from .graph import GraphProblem as GraphProblem
@@ -35,6 +40,10 @@ from .model import JointType as JointType
 from .model import KinematicModel as KinematicModel
 from .model import Segment as Segment
 from .model import SensorType as SensorType
+from .modelfile import ModelBuilder as ModelBuilder
+from .modelfile import ModelFile as ModelFile
+from .modelfile import load_model_file as load_model_file
+from .modelfile import write_model_file as write_model_file
 from .noise import NoiseEstimate as NoiseEstimate
 from .noise import estimate_noise as estimate_noise
 from .observability import CalibrationPosture as CalibrationPosture
@@ -52,6 +61,8 @@ from .priors import compressed_priors as compressed_priors
 from .residuals import ResidualEvaluation as ResidualEvaluation
 from .residuals import evaluate_residuals as evaluate_residuals
 from .results import Estimate as Estimate
+from .study import read_manifest as read_manifest
+from .study import run_study as run_study
 from .simulate import HandSetup as HandSetup
 from .simulate import Simulation as Simulation
 from .simulate import five_finger_hand as five_finger_hand

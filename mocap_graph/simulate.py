@@ -21,7 +21,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.signal import butter, filtfilt
 
 from .errors import DataShapeError, OptionError
 from .model import Category, KinematicModel, Segment, SensorType
@@ -72,6 +71,8 @@ def smooth_random_motion(rng: np.random.Generator, n_frames: int, std, *, dt: fl
     if not (0 < cutoff_hz < nyq):
         raise OptionError(f"cutoff_hz must be in (0, {nyq:g}) (the Nyquist frequency for dt={dt:g}), got {cutoff_hz}")
     pad = int(np.ceil(1.0 / (cutoff_hz * dt)))
+    from scipy.signal import butter, filtfilt  # lazy: scipy.signal costs ~1 s of import
+
     b, a = butter(order, cutoff_hz / nyq)
     w = rng.standard_normal((n_frames + 2 * pad, std.size))
     s = filtfilt(b, a, w, axis=0)[pad:pad + n_frames]

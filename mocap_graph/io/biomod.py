@@ -21,7 +21,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from ..errors import ModelError
 from ..model import Category, JointType, KinematicModel, SensorType
@@ -93,6 +92,8 @@ def write_biomod(model: KinematicModel, x, path: str | Path | None = None) -> Bi
 
     def const_transform(k: int) -> np.ndarray:
         """4 x 4 transform of segment k's joint at its value in x (parent -> child)."""
+        from scipy.spatial.transform import Rotation  # lazy: scipy.spatial's import is slow
+
         T = np.eye(4)
         j, a, s = JointType(model.joint[k]), int(model.axis[k]), int(model.x_start[k])
         if j == JointType.TRANSLATION:
