@@ -1,0 +1,212 @@
+"""Subject scaling (mocap_graph/scaling.py; docs/scaling.md): the scaled model against
+OpenSim's Scale tool, exact Jacobians, the prior, recovery of known factors, and the walk's
+marker RMS against OpenSim's Scale + IK."""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from helpers import assert_jacobian_matches_fd
+from mocap_graph.errors import ModelError
+from mocap_graph.initial_pose import marker_segments
+from mocap_graph.kinematics import forward_kinematics
+from mocap_graph.residuals import evaluate_residuals
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "bench"))
+
+FOLDER = "opensim_gait2354"
+
+
+@pytest.fixture(scope="module")
+def gait(data_dir):
+    from mocap_graph.io import import_osim
+
+    f = data_dir / FOLDER
+    return import_osim(f / "gait2354_simbody.osim", marker_set=f / "gait2354_Scale_MarkerSet.xml")
+
+
+@pytest.fixture(scope="module")
+def groups(data_dir, gait):
+    from mocap_graph.scaling import setup_groups
+
+    g = setup_groups(data_dir / FOLDER / "subject01_Setup_Scale.xml")
+    return {k: tuple(b for b in bs if b in gait.body_segments) for k, bs in g.items()}
+
+
+@pytest.fixture(scope="module")
+def opensim_run(data_dir, tmp_path_factory):
+    pytest.importorskip("opensim")
+    import bench_scaling
+
+    return bench_scaling.run_opensim(tmp_path_factory.mktemp("osim_scale"))
+
+
+def _random_pose(imp, rng, x=None):
+    x = (imp.x0 if x is None else x).copy()
+    for c in imp.mapped_coordinates:
+        x[c.state_index] = c.to_state(c.default + rng.uniform(-0.4, 0.4))
+    return x
+
+
+def test_scaled_bodies_match_opensims_scaled_model(gait, opensim_run):
+    """With OpenSim's applied factors (each body alone, knee functions scaled by the femur's
+    factor), every body's frame is where it is in OpenSim's scaled-only model (imported, exact
+    to 1e-6 m against OpenSim) at random poses: locations and the knee scaled as OpenSim does.
+    The tolerance, 1e-5 m, is what the factors' 6 significant digits in OpenSim's scale-set
+    file allow over the ~1 m chains (the knee's variable part unscaled would be off by ~0.5 mm
+    at these poses, the factors at 1 by > 2 cm)."""
+    from mocap_graph.io import import_osim
+    from mocap_graph.scaling import scale_model
+
+    fac = {b: v[0] for b, v in opensim_run["factors"].items() if b in gait.body_segments and b != "ground"}
+    assert len(set(np.round(list(fac.values()), 5))) >= 5  # really different factors
+    sm = scale_model(gait, bodies=list(fac), coupled_scale=fac)
+    x = sm.x0.copy()
+    for b, s in fac.items():
+        x[list(sm.scale_index[b])] = s
+    ref = import_osim(Path(opensim_run["dir"]) / "subject01_scaledOnly.osim")
+    rng = np.random.default_rng(3)
+    worst = 0.0
+    for _ in range(8):
+        xr = _random_pose(ref, rng)
+        xs = x.copy()
+        for c in ref.mapped_coordinates:
+            xs[sm.imp.coordinate(c.name).state_index] = xr[c.state_index]
+        p_ref = forward_kinematics(ref.model, xr).p_world_segment[0]
+        p_our = forward_kinematics(sm.model, xs).p_world_segment[0]
+        for b, seg in ref.body_segments.items():
+            d = np.linalg.norm(p_ref[ref.model.segment_index(seg)] - p_our[sm.model.segment_index(sm.imp.body_segments[b])])
+            worst = max(worst, float(d))
+    assert worst < 1e-5, worst
+    # and unscaled (factors 1, no coupled scale) it is not: the check has teeth
+    p1 = forward_kinematics(sm.model, np.where(np.isin(np.arange(sm.model.nX), [i for v in sm.scale_index.values() for i in v]), 1.0, xs)).p_world_segment[0]
+    assert np.linalg.norm(p1[sm.model.segment_index(sm.imp.body_segments["toes_r"])]
+                          - p_ref[ref.model.segment_index(ref.body_segments["toes_r"])]) > 0.02
+
+
+@pytest.mark.parametrize("per_axis", [False, True])
+def test_scaled_model_jacobian_matches_central_differences(gait, groups, per_axis):
+    """Residual Jacobians of the scaled model (factor columns through the couplings of joint
+    offsets and the knee's split translation) against central differences."""
+    from mocap_graph.scaling import scale_model
+
+    if per_axis:
+        # per-axis factors need offsets in their body's axes: gait2354's child frames are at
+        # the body origin, so all of them are
+        sm = scale_model(gait, bodies=groups, per_axis=True, coupled_scale={"thigh": [1.05, 0.93, 1.1]})
+    else:
+        sm = scale_model(gait, bodies=groups, coupled_scale={"thigh": 1.07})
+    m = sm.model
+    rng = np.random.default_rng(11 + per_axis)
+    x = _random_pose(sm.imp, rng)
+    for idx in sm.scale_index.values():
+        x[list(idx)] = rng.uniform(0.85, 1.15, len(idx))
+    y = rng.normal(size=m.nY)
+    ev = evaluate_residuals(m, y, x)
+    J = ev.jacobian[0]
+    sc = [i for v in sm.scale_index.values() for i in v]
+    assert np.abs(J[:, sc]).max() > 0.1  # the factors move markers (through the joint offsets)
+    assert_jacobian_matches_fd(lambda v: evaluate_residuals(m, y, v, jacobian=False).residual[0], J, x, rtol=1e-6)
+
+
+def test_prior_is_the_covariance_of_scaled_markers(gait, groups):
+    """``S0`` on (factors, markers) is the covariance of (s, s ⊙ m0 + δ) with s ~ N(1, σs²),
+    δ ~ N(0, σδ²): checked by a seeded simulation of that model."""
+    from mocap_graph.scaling import scale_model
+
+    sm = scale_model(gait, bodies=groups, prior_std=0.1, marker_std=0.004)
+    m = sm.model
+    rng = np.random.default_rng(5)
+    n = 40000
+    sidx = [v[0] for v in sm.scale_index.values()]
+    S = 1.0 + 0.1 * rng.normal(size=(n, len(sidx)))
+    cols = {g: j for j, g in enumerate(sm.scale_index)}
+    tm = sm.template.model
+    samples = [S]
+    idx = list(sidx)
+    for mk in list(sm.template.marker_names)[::4]:
+        i = tm.state_index(f"{mk}.offset.x")
+        m0 = sm.template.x0[i:i + 3]
+        g = sm.marker_body[mk]
+        s = S[:, [cols[g]]] if g is not None else 1.0
+        samples.append(s * m0 + 0.004 * rng.normal(size=(n, 3)))
+        idx += list(sm.template_index[i:i + 3])
+    Z = np.hstack(samples)
+    C_mc = np.cov(Z.T)
+    C = sm.S0[np.ix_(idx, idx)]
+    se = np.sqrt(np.outer(np.diag(C), np.diag(C)) + C ** 2) / np.sqrt(n)  # std of a sample covariance
+    assert np.all(np.abs(C_mc - C) < 5 * se + 1e-12)
+    assert np.all(np.linalg.eigvalsh(sm.S0[np.ix_(m.free_constant_indices, m.free_constant_indices)]) > 0)
+    # the scaled markers are correlated with their factor (what makes the factor identifiable
+    # from marker positions as well as from joint offsets)
+    assert np.abs(C[:len(sidx), len(sidx):]).max() > 1e-4
+
+
+def test_scale_model_errors(gait):
+    from mocap_graph.scaling import scale_model
+
+    with pytest.raises(ModelError, match="'femur_x' is not a body"):
+        scale_model(gait, bodies=["femur_x"])
+    with pytest.raises(ModelError, match="in groups 'a' and 'b'"):
+        scale_model(gait, bodies={"a": ["femur_r"], "b": ["femur_r", "femur_l"]})
+
+
+def test_known_factors_are_recovered_within_their_standard_errors(data_dir, gait, groups):
+    """A synthetic walk (OpenSim's IK coordinates of subject 01) on the model scaled by known
+    factors, markers displaced by δ ~ N(0, 3 mm) and 2 mm noise (seeded): every estimated
+    factor is within 3 standard errors of the truth, and the errors are small (< 0.03)."""
+    from mocap_graph.io import MarkerData, read_mot
+    from mocap_graph.scaling import fit_scaled, scale_model
+
+    truth = {"torso": 1.06, "pelvis": 0.95, "thigh": 1.12, "shank": 1.08, "foot": 0.97}
+    assert set(truth) == set(groups)
+    sm_true = scale_model(gait, bodies=groups, coupled_scale=truth)
+    m = sm_true.model
+    rng = np.random.default_rng(2024)
+    x = sm_true.x0.copy()
+    for g, s in truth.items():
+        x[list(sm_true.scale_index[g])] = s
+    tm = gait.model
+    for mk in gait.marker_names:  # true markers: s ⊙ m0 + δ
+        i = tm.state_index(f"{mk}.offset.x")
+        g = sm_true.marker_body[mk]
+        j = sm_true.template_index[i]
+        x[j:j + 3] = (truth[g] if g else 1.0) * gait.x0[i:i + 3] + 0.003 * rng.normal(size=3)
+    mot = read_mot(data_dir / FOLDER / "subject01_walk1_ik.mot")
+    X = sm_true.imp.coordinates_to_state(mot.names, mot.values[::2], in_degrees=mot.in_degrees, base=x)
+    P = forward_kinematics(m, X).p_world_segment[:, marker_segments(m)]
+    P = P + 0.002 * rng.normal(size=P.shape)
+    rate = float(mot.rate) / 2
+    d = MarkerData(tuple(gait.marker_names), P.reshape(P.shape[0], -1), rate, "m", np.arange(P.shape[0]) / rate)
+    sm = scale_model(gait, bodies=groups)
+    sf = fit_scaled(sm, [d], passes=2)
+    for g, s in truth.items():
+        est, se = float(sf.factors[g][0]), float(sf.factors_stderr[g][0])
+        assert 0 < se < 0.03, (g, se)
+        assert abs(est - s) < 3 * se, (g, est, s, se)
+    delta = sf.marker_offsets()
+    assert np.sqrt(np.mean([np.sum(v ** 2) for v in delta.values()])) < 0.02
+
+
+def test_walk_marker_rms_at_most_opensims(opensim_run):
+    """Scaling gait2354 from the static trial (1-2 s, the setup's scaling window) plus the walk
+    (0.4-1.6 s, the IK setup's window): marker RMS on the walk (IK markers, every observed
+    sample) at most OpenSim's (Scale tool with its setup, then IK with its setup), and every
+    factor within 0.12 (1.2 prior std) of OpenSim's measurement for its group."""
+    import bench_scaling as bs
+
+    markers = bs.ik_markers(Path(opensim_run["dir"]) / "subject01_Setup_IK.xml")
+    o = bs.opensim_rms(opensim_run, markers)
+    sf, wk, _ = bs.run_ours(static_frames=(60, 120), walk_range=bs.IK_RANGE, passes=2)
+    u = bs.ours_rms(sf, wk, markers)
+    assert u["markers"] == o["markers"] and len(u["markers"]) >= 25
+    assert u["frames"] == o["frames"]
+    assert u["rms_mm"] <= o["rms_mm"], (u["rms_mm"], o["rms_mm"])
+    for r in bs.table(sf, opensim_run):
+        assert abs(r["ours"] - r["opensim_measured"]) < 0.12, r
+        assert 0 < r["stderr"] < 0.05, r
