@@ -44,7 +44,7 @@ from .errors import ModelError, OptionError
 from .io.opensim import CoordinateMapping, OsimImport
 from .model import Category, Coupling, JointType, KinematicModel, PiecewisePolynomial, Segment, SensorType
 
-__all__ = ["ScaleFit", "ScaledModel", "fit_scaled", "scale_model", "setup_groups"]
+__all__ = ["ScaleFit", "ScaledModel", "export_scaled_osim", "fit_scaled", "scale_model", "setup_groups"]
 
 _AXES = "xyz"
 
@@ -443,3 +443,69 @@ def fit_scaled(scaled: ScaledModel, trials: Any, *, static: Any = None, passes: 
     f = sm.factors(x)
     se = {g: np.array([res.W_stderr[ci.index(i)] for i in idx]) for g, idx in sm.scale_index.items()}
     return ScaleFit(sm, res, f, se, passes)
+
+
+def export_scaled_osim(fitted: ScaleFit, path: str | Path, *, template: str | Path | None = None,
+                       marker_set: str | Path | None = None) -> Path:
+    """Write the scaled model as an ``.osim`` (docs/scaling.md, 'Writing the scaled model').
+
+    :func:`~mocap_graph.io.export_osim` writes the template with the scaled joint frames
+    (``PhysicalOffsetFrame`` translations ``s ⊙ t0``) and the estimated markers; then every
+    non-constant translation function of a joint whose parent body is scaled (gait2354's knee
+    splines) is wrapped in a ``MultiplierFunction`` of the parent body's factor (its axis · s
+    for per-axis factors), as OpenSim's Scale tool writes it. Geometry, masses and inertias
+    are not scaled (the kinematics does not use them). ``template``: the template ``.osim``
+    (default: the import's source); ``marker_set``: as for ``export_osim``. Returns ``path``.
+    """
+    import tempfile
+
+    from .io import export_osim
+    from .io._atomic import atomic_write
+
+    sm = fitted.scaled
+    x = fitted.state()
+    group_of = {b: g for g, bs in sm.groups.items() for b in bs}
+    with tempfile.TemporaryDirectory() as tmp:
+        t_path = Path(tmp) / "scaled.osim"
+        export_osim(sm.template, template if template is not None else sm.template.source, t_path,
+                    constants=sm.template_state(x), marker_set=marker_set)
+        tree = ET.parse(t_path, parser=ET.XMLParser(target=ET.TreeBuilder(insert_comments=True)))
+    root = tree.getroot()
+    model_el = root.find("Model")
+    assert model_el is not None
+    for j in model_el.iterfind("./JointSet/objects/*"):
+        if not isinstance(j.tag, str) or j.tag != "CustomJoint":
+            continue
+        pref = (j.findtext("socket_parent_frame") or "").strip().split("/")[-1]
+        body = pref
+        for fr in j.iterfind("./frames/PhysicalOffsetFrame"):
+            if fr.get("name") == pref:
+                body = (fr.findtext("socket_parent") or "").strip().rstrip("/").split("/")[-1]
+        g = group_of.get(body)
+        if g is None:
+            continue
+        s = np.resize(np.asarray(x[list(sm.scale_index[g])], float), 3)
+        for ta in j.iterfind(".//SpatialTransform/TransformAxis"):
+            if not str(ta.get("name", "")).startswith("translation"):
+                continue
+            fn = next((c for c in ta if isinstance(c.tag, str) and c.get("name") == "function"), None)
+            if fn is None or fn.tag == "Constant" or not (ta.findtext("coordinates") or "").strip():
+                continue
+            axis = np.array([float(v) for v in (ta.findtext("axis") or "0 0 0").split()])
+            k = float(axis @ s) if sm.per_axis else float(s[0])
+            i = list(ta).index(fn)
+            ta.remove(fn)
+            if fn.tag == "MultiplierFunction":
+                sc = fn.find("scale")
+                assert sc is not None
+                sc.text = repr(float(sc.text or 1.0) * k)
+                ta.insert(i, fn)
+                continue
+            del fn.attrib["name"]
+            mf = ET.Element("MultiplierFunction", {"name": "function"})
+            inner = ET.SubElement(mf, "function")
+            inner.append(fn)
+            ET.SubElement(mf, "scale").text = repr(k)
+            ta.insert(i, mf)
+    text = ET.tostring(root, encoding="unicode")
+    return atomic_write(Path(path), '<?xml version="1.0" encoding="UTF-8" ?>\n' + text + "\n")

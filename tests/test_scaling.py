@@ -193,20 +193,74 @@ def test_known_factors_are_recovered_within_their_standard_errors(data_dir, gait
     assert np.sqrt(np.mean([np.sum(v ** 2) for v in delta.values()])) < 0.02
 
 
-def test_walk_marker_rms_at_most_opensims(opensim_run):
-    """Scaling gait2354 from the static trial (1-2 s, the setup's scaling window) plus the walk
-    (0.4-1.6 s, the IK setup's window): marker RMS on the walk (IK markers, every observed
-    sample) at most OpenSim's (Scale tool with its setup, then IK with its setup), and every
-    factor within 0.12 (1.2 prior std) of OpenSim's measurement for its group."""
+@pytest.fixture(scope="module")
+def real_fit(opensim_run):
+    """Our scaling of gait2354 from the static trial (1-2 s, the setup's scaling window) plus
+    the walk (0.4-1.6 s, the IK setup's window), setup groups, 2 passes."""
     import bench_scaling as bs
 
+    return bs.run_ours(static_frames=(60, 120), walk_range=bs.IK_RANGE, passes=2)
+
+
+def test_walk_marker_rms_at_most_opensims(opensim_run, real_fit):
+    """Marker RMS on the walk (IK markers, every observed sample) at most OpenSim's (Scale tool
+    with its setup, then IK with its setup), with standard errors; every factor within two
+    prior standard deviations (0.2) of OpenSim's measurement for its group, all but the pelvis
+    within one (docs/scaling.md: the pelvis factor is what the hip and lumbar joint locations
+    need, OpenSim's is the ASIS distance)."""
+    import bench_scaling as bs
+
+    sf, wk, _ = real_fit
     markers = bs.ik_markers(Path(opensim_run["dir"]) / "subject01_Setup_IK.xml")
     o = bs.opensim_rms(opensim_run, markers)
-    sf, wk, _ = bs.run_ours(static_frames=(60, 120), walk_range=bs.IK_RANGE, passes=2)
     u = bs.ours_rms(sf, wk, markers)
     assert u["markers"] == o["markers"] and len(u["markers"]) >= 25
     assert u["frames"] == o["frames"]
     assert u["rms_mm"] <= o["rms_mm"], (u["rms_mm"], o["rms_mm"])
     for r in bs.table(sf, opensim_run):
-        assert abs(r["ours"] - r["opensim_measured"]) < 0.12, r
+        assert abs(r["ours"] - r["opensim_measured"]) < (0.2 if r["group"] == "pelvis" else 0.1), r
         assert 0 < r["stderr"] < 0.05, r
+
+
+def test_exported_scaled_model_is_ours(opensim_run, real_fit, tmp_path):
+    """The written .osim (scaled frames, knee splines times the femur's factor, estimated
+    markers) loads in OpenSim, and imported back its markers are ours at the walk's estimated
+    states: 1e-9 m above the knee; below it within 1e-4 m (our last pass scales the knee
+    splines' variable part by the previous pass's femur factor, the file by the final one:
+    docs/scaling.md, measured 1.7e-5 m)."""
+    import opensim as osim
+
+    from mocap_graph.io import import_osim
+    from mocap_graph.scaling import export_scaled_osim
+
+    sf, _, _ = real_fit
+    out = export_scaled_osim(sf, tmp_path / "scaled.osim")
+    text = out.read_text()
+    assert text.count("<MultiplierFunction") == 4  # knee_r/l translation1/2
+    model = osim.Model(str(out))
+    model.initSystem()
+    assert model.getMarkerSet().getSize() == len(sf.scaled.imp.marker_names)
+    back = import_osim(out)
+    est = [t for t in sf.result.trials if not t.static][0].estimate
+    X = sf.scaled.model.apply_couplings(np.asarray(est.X, float)[::10])
+    names, q = sf.scaled.imp.state_to_coordinates(X)
+    Xb = back.coordinates_to_state(names, q)
+    ms = marker_segments(sf.scaled.model)
+    mb = marker_segments(back.model)
+    P = forward_kinematics(sf.scaled.model, X).p_world_segment[:, ms]
+    Pb = forward_kinematics(back.model, Xb).p_world_segment[:, mb]
+    order = [list(back.marker_names).index(mk) for mk in sf.scaled.imp.marker_names]
+    err = np.abs(P - Pb[:, order]).max(axis=(0, 2))
+    below = np.array([sf.scaled.marker_body[mk] in ("shank", "foot") for mk in sf.scaled.imp.marker_names])
+    assert err[~below].max() < 1e-9
+    assert err[below].max() < 1e-4
+    # the multipliers matter: export_osim alone (frames and markers, knee splines unscaled)
+    # puts the shank's markers centimetres off
+    from mocap_graph.io import export_osim
+
+    export_osim(sf.scaled.template, sf.scaled.template.source, tmp_path / "plain.osim",
+                constants=sf.scaled.template_state(sf.state()))
+    plain = import_osim(tmp_path / "plain.osim")
+    Pp = forward_kinematics(plain.model, plain.coordinates_to_state(names, q)).p_world_segment[:, marker_segments(plain.model)]
+    err_p = np.abs(P - Pp[:, [list(plain.marker_names).index(mk) for mk in sf.scaled.imp.marker_names]]).max(axis=(0, 2))
+    assert err_p[below].max() > 0.01
