@@ -97,8 +97,10 @@ class OutlierRejection:
     (``SmootherResult.outliers``, screened ones included) and warned about.
 
     Measured (``tests/test_contamination.py``, ``bench/RESULTS.md``): 5% gross errors plus two
-    1 s label swaps leave the joint-angle RMSE within 1.5x of the clean one on the seeded 3-link
-    arm and five-finger hand cases; single glitches of any size are set aside.
+    1 s label swaps leave the joint-angle RMSE within 1.07-1.15x of the clean one on the 3-link
+    arm (seeds 0-5, 400 frames) and within 1.5x on the 400-frame hand test; on a 1 000-frame
+    hand (seed 0) 1.502x, where the clean RMSE itself is 2.1 rad (the smoother at its iteration
+    cap). Single glitches of any size are set aside.
     """
 
     tail: float = 1e-6
