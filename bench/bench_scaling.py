@@ -210,6 +210,44 @@ def ours_rms(sf, wk, markers: list[str], time_range=IK_RANGE) -> dict:
                 per_marker_mm={m: float(np.sqrt(np.nanmean(e2[:, j])) * L) for j, m in enumerate(mk)})
 
 
+def opensim_ik_on_ours(sf, osr: dict) -> dict:
+    """Our scaled model written by :func:`mocap_graph.scaling.export_scaled_osim`, OpenSim IK
+    on the walk with it (the IK setup's weights and window); RMS (deg) of OpenSim's rotational
+    coordinates minus ours over the window, per coordinate and over all."""
+    import opensim as osim
+
+    from mocap_graph.io import read_mot
+    from mocap_graph.scaling import export_scaled_osim
+
+    tmp = Path(osr["dir"])
+    out = export_scaled_osim(sf, tmp / "ours_scaled.osim")
+    ik = osim.InverseKinematicsTool(str(tmp / "subject01_Setup_IK.xml"))
+    ik.set_model_file(str(out))
+    ik.setResultsDir(str(tmp))
+    ik.set_output_motion_file(str(tmp / "ik_ours.mot"))
+    cwd = os.getcwd()
+    try:
+        os.chdir(tmp)
+        if not ik.run():
+            raise RuntimeError(f"OpenSim IK on our scaled model failed in {tmp}")
+    finally:
+        os.chdir(cwd)
+    mot = read_mot(tmp / "ik_ours.mot")
+    tr = [t for t in sf.result.trials if not t.static][0]
+    names, vals, _, rot = sf.result.coordinates(trial=sf.result.trials.index(tr))
+    rows = [int(np.argmin(np.abs(tr.data.time - t))) for t in mot.time]
+    per = {}
+    for j, n in enumerate(names):
+        if not rot[j] or n not in mot.names:
+            continue
+        o = mot.values[:, list(mot.names).index(n)]
+        o = o if mot.in_degrees else np.rad2deg(o)
+        per[n] = float(np.sqrt(np.mean((o - vals[rows, j]) ** 2)))
+    allv = np.sqrt(np.mean(np.square(list(per.values()))))
+    return dict(rms_deg=float(allv), max_coordinate_rms_deg=float(max(per.values())), per_coordinate_deg=per,
+                frames=len(rows))
+
+
 def table(sf, osr: dict) -> list[dict]:
     rows = []
     for g, bodies in sf.scaled.groups.items():
@@ -236,6 +274,7 @@ def main(argv=None) -> dict:
     sf, wk, secs = run_ours(sfr, wr, a.passes)  # type: ignore[arg-type]
     u_rms = ours_rms(sf, wk, markers)
     rows = table(sf, osr)
+    ik_ours = opensim_ik_on_ours(sf, osr)
     print(f"OpenSim {osr['version']}: Scale {osr['seconds_scale']:.1f} s, IK {osr['seconds_ik']:.1f} s; "
           f"ours {secs:.1f} s ({a.passes} passes, {sf.result.iterations} iterations in the last)")
     print(f"{'group':<8} {'bodies':<34} {'ours':>7} {'± se':>7} {'OS measured':>11} {'OS applied':>16}")
@@ -245,13 +284,16 @@ def main(argv=None) -> dict:
               f"{r['opensim_measured']:11.4f} {os_s:>16}")
     print(f"marker RMS on the walk ({IK_RANGE[0]}-{IK_RANGE[1]} s, {len(u_rms['markers'])} markers): "
           f"ours {u_rms['rms_mm']:.2f} mm, OpenSim {o_rms['rms_mm']:.2f} mm")
+    print(f"OpenSim IK on our exported scaled model vs our joint angles: RMS {ik_ours['rms_deg']:.3f} deg over "
+          f"{len(ik_ours['per_coordinate_deg'])} rotational coordinates (worst coordinate "
+          f"{ik_ours['max_coordinate_rms_deg']:.3f} deg)")
     out = dict(opensim=dict(version=osr["version"], factors=osr["factors"], measured=osr["measured"], rms=o_rms,
                             seconds_scale=osr["seconds_scale"], seconds_ik=osr["seconds_ik"]),
                ours=dict(factors={g: sf.factors[g].tolist() for g in sf.factors},
                          stderr={g: sf.factors_stderr[g].tolist() for g in sf.factors}, rms=u_rms,
                          seconds=secs, passes=a.passes, iterations=sf.result.iterations,
                          converged=bool(sf.result.converged), warnings=list(sf.result.warnings)),
-               table=rows, static_frames=sfr, walk_range=wr)
+               opensim_ik_on_ours=ik_ours, table=rows, static_frames=sfr, walk_range=wr)
     Path(a.out).parent.mkdir(parents=True, exist_ok=True)
     Path(a.out).write_text(json.dumps(out, indent=1, default=float))
     print(f"wrote {a.out}")
