@@ -560,8 +560,9 @@ def _arm_truth(model, rng) -> Any:
 def write_synthetic_study(folder: str | Path, *, n_subjects: int = 6, n_trials: int = 3, frames: int = 200,
                           rate: float = 100.0, seed: int = 0) -> Path:
     """Write a study of ``n_subjects`` x ``n_trials`` simulated trials of :func:`study_arm_model`
-    (each subject its own segment length and marker placements; a model file per subject and a
-    TRC per trial in millimetres, marker noise 1 mm) and its manifest; returns the manifest's path."""
+    (each subject its own segment length and marker placements; a model file per subject, its
+    upper-arm markers placed 5 mm off for the calibration to find; a TRC per trial in millimetres,
+    marker noise 1 mm, 2% gaps) and its manifest; returns the manifest's path."""
     import numpy as np
 
     from .io.trc import MarkerData
@@ -586,9 +587,11 @@ def write_synthetic_study(folder: str | Path, *, n_subjects: int = 6, n_trials: 
         sub = root / sid
         sub.mkdir(exist_ok=True)
         truth = _arm_truth(model, rng)
-        guess = truth.copy()  # the model file's marker placements: the truth plus 5 mm errors
-        for s in model.sensor_segments:
-            i = model.x_start[s]
+        # the model file's marker placements: the upper arm's off by 5 mm (fit calibrates them);
+        # the root's and the end segment's as measured (fit keeps those known: docs/fit.md)
+        guess = truth.copy()
+        for nm in ("upper_m1", "upper_m2"):
+            i = model.state_index(f"{nm}.offset.x")
             guess[i:i + 3] += rng.normal(0.0, 0.005, 3)
         write_model_file(model, sub / "model.toml", x0=guess, units="m")
         trials = []

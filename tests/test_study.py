@@ -51,9 +51,10 @@ def test_serial_study_writes_every_output(serial, study):
             assert (d / f).is_file()
     for f in ("study.csv", "study.parquet", "summary.html", "summary.png"):
         assert (serial.out / f).is_file()
-    # the fit is good: 1 mm marker noise -> residual RMS about 1 mm, every trial converged
-    med = np.array(serial.column("rms_median_mm"), float)
-    assert np.all(med < 3.0) and np.all(med > 0.3)
+    # the fit is good: 1 mm marker noise -> residual RMS about 1.4 mm (3D) on every marker, the
+    # upper-arm markers (placed 5 mm off in the model files) included: the calibration found them
+    worst = np.array(serial.column("rms_max_mm"), float)
+    assert np.all(worst < 2.5) and np.all(np.array(serial.column("rms_median_mm"), float) > 0.5)
     assert all(serial.column("converged"))
     import pyarrow.parquet as pq
 
