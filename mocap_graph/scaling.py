@@ -41,7 +41,7 @@ from typing import Any
 import numpy as np
 
 from .errors import ModelError, OptionError
-from .io.opensim import CoordinateMapping, OsimImport
+from .io.opensim import OsimImport
 from .model import Category, Coupling, JointType, KinematicModel, PiecewisePolynomial, Segment, SensorType
 
 __all__ = ["ScaleFit", "ScaledModel", "export_scaled_osim", "fit_scaled", "scale_model", "setup_groups"]
@@ -414,7 +414,10 @@ def fit_scaled(scaled: ScaledModel, trials: Any, *, static: Any = None, passes: 
 
     if passes not in (1, 2, 3):
         raise OptionError(f"fit_scaled: passes must be 1, 2 or 3, got {passes!r}")
-    tl = trials if isinstance(trials, (list, tuple)) else [trials]
+    tl = list(trials) if isinstance(trials, (list, tuple)) else ([] if trials is None else [trials])
+    tl = tl or (list(static) if isinstance(static, (list, tuple)) else ([] if static is None else [static]))
+    if not tl:
+        raise OptionError("fit_scaled: no trials given (trials and static are both empty)")
     last = tl[-1]
     d = last if isinstance(last, MarkerData) else read_markers(Path(last))
     dt = 1.0 / float(d.rate)

@@ -4,7 +4,6 @@ marker RMS against OpenSim's Scale + IK."""
 
 from __future__ import annotations
 
-import dataclasses
 import sys
 from pathlib import Path
 
