@@ -544,7 +544,7 @@ def _check_located(model: KinematicModel, Ys: list[np.ndarray], marker_names: Se
 
 def fit(model: Any, trials: Any, *, static: Any = None, mapping: Any = None, method: str = "smoother",
         priors: Priors | None = None, up_axis: str | None = None, estimate: str = "markers",
-        progress: Callable[[str], None] | None = None, config: Any = None) -> FitResult:
+        progress: Callable[[str], None] | None = None, config: Any = None, scale: Any = None) -> FitResult:
     """Fit ``model`` to the marker ``trials`` (module docstring; docs/fit.md).
 
     ``model``: see :func:`load_model`. ``trials``, ``static``: one or several marker files
@@ -559,7 +559,12 @@ def fit(model: Any, trials: Any, *, static: Any = None, mapping: Any = None, met
     rate in the model's unit. ``up_axis``: the data's vertical (``'x'``, ``'y'``, ``'z'``,
     ``'-z'``...) or None to detect it. ``estimate``: ``"markers"``, ``"all"`` or ``"none"``
     (module docstring). ``progress``: called with one line of text per stage. ``config``: a
-    :class:`~mocap_graph.graph.SmootherConfig` for the smoother.
+    :class:`~mocap_graph.graph.SmootherConfig` for the smoother. ``scale``: scale an OpenSim
+    model's bodies (docs/scaling.md): ``True`` (every body its own factor), a mapping group ->
+    bodies, or an OpenSim Scale setup ``.xml`` (its measurements' groups); the factors and
+    markers are estimated (``estimate`` and ``priors`` are replaced by the scaling's), the
+    factors are the constants ``scale.<group>.length.x``; :func:`mocap_graph.scaling.fit_scaled`
+    gives them by group.
 
     Raises :class:`~mocap_graph.errors.OptionError` for options and irreconcilable units or
     names, :class:`~mocap_graph.errors.DataShapeError` when a moving segment has no marker in
@@ -582,6 +587,20 @@ def fit(model: Any, trials: Any, *, static: Any = None, mapping: Any = None, met
     if config is not None and not isinstance(config, SmootherConfig):
         raise OptionError(f"config must be a SmootherConfig, got {type(config).__name__}")
     lm = load_model(model)
+    if scale is not None:
+        from .scaling import fit_scaled, scale_model, setup_groups
+
+        if lm.osim is None:
+            raise OptionError(f"scale= needs an OpenSim model (.osim or OsimImport); {lm.source or 'the model'} is not one")
+        if priors is not None:
+            raise OptionError("scale= sets its own priors (docs/scaling.md); do not pass priors= with it")
+        if isinstance(scale, (str, Path)):
+            bodies: Any = {g: tuple(b for b in bs if b in lm.osim.body_segments)
+                           for g, bs in setup_groups(scale).items()}
+        else:
+            bodies = None if scale is True else scale
+        return fit_scaled(scale_model(lm.osim, bodies=bodies), trials, static=static, mapping=mapping,
+                          method=method, up_axis=up_axis, progress=progress, config=config).result
     say(f"model {lm.source or 'given'}: {lm.model.nX} state entries, {len(lm.marker_names)} markers")
     if not lm.marker_names:
         raise ModelError(f"{lm.source or 'the model'} has no position sensors (markers) to fit")

@@ -263,3 +263,24 @@ def test_exported_scaled_model_is_ours(opensim_run, real_fit, tmp_path):
     Pp = forward_kinematics(plain.model, plain.coordinates_to_state(names, q)).p_world_segment[:, marker_segments(plain.model)]
     err_p = np.abs(P - Pp[:, [list(plain.marker_names).index(mk) for mk in sf.scaled.imp.marker_names]]).max(axis=(0, 2))
     assert err_p[below].max() > 0.01
+
+
+def test_fit_scale_option_is_fit_scaled(data_dir, real_fit):
+    """``fit(model.osim, ..., scale=setup.xml)``: the setup's groups, the scaling's priors and
+    passes; its constants ``scale.<group>.length.x`` are fit_scaled's factors."""
+    import dataclasses
+
+    from mocap_graph.fit import fit
+    from mocap_graph.io import read_markers
+
+    sf, wk, _ = real_fit
+    f = data_dir / FOLDER
+    st = read_markers(f / "subject01_static.trc")
+    st = dataclasses.replace(st, Y=st.Y[60:120], time=st.time[60:120])
+    res = fit(f / "gait2354_simbody.osim", [wk], static=[st], scale=f / "subject01_Setup_Scale.xml")
+    for g, v in sf.factors.items():
+        i = res.constants.index(f"scale.{g}.length.x")
+        assert abs(res.W[i] - v[0]) < 1e-9, (g, res.W[i], v[0])
+        assert abs(res.W_stderr[i] - sf.factors_stderr[g][0]) < 1e-9
+    with pytest.raises(Exception, match="priors"):
+        fit(f / "gait2354_simbody.osim", [wk], static=[st], scale=True, priors=res.priors)
