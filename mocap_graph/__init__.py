@@ -72,3 +72,8 @@ from .simulate import simulate_three_link as simulate_three_link
 from .simulate import three_link_arm as three_link_arm
 
 __version__ = "0.1.0"
+
+from ._jit import check_kernel_cache as _check_kernel_cache  # noqa: E402
+
+_check_kernel_cache()  # stale cached kernels (an edited kinematics.py) are removed before use
+del _check_kernel_cache

@@ -158,6 +158,10 @@ def _filter_kernel(Y, t0, t1, Rn, V, block, zero_cols, parent, joint, axis, x_st
     nb = block.size
     nrot = rot_b.size
     n_sens = r_start.size
+    # runtime flags, not the literals True/False: a literal argument makes numba compile the
+    # kinematics once per value (first-run compile time, docs/method.md 'Compiled kernels')
+    JAC = nR >= 0
+    NOJAC = nR < 0
     gating = False
     for si in range(n_sens):
         if np.isfinite(gate[si]):
@@ -188,7 +192,7 @@ def _filter_kernel(Y, t0, t1, Rn, V, block, zero_cols, parent, joint, axis, x_st
         xt = x_prev.copy()
         xt_b = xt[block]
         _residual_into(y, xt, parent, joint, axis, x_start, x_end, cpl, cpl_tab, col_of, col_end,
-                       sens_seg, sens_type, y_start, r_start, True, r, pred, J, p, q, Rw, Jp, Jw)
+                       sens_seg, sens_type, y_start, r_start, JAC, r, pred, J, p, q, Rw, Jp, Jw)
         obs = ~np.isnan(r)
         if gating:
             _gate_sensors(r, J, P, V, obs, r_start, zero_cols, gate, gate_median, max_gated, gated_run,
@@ -214,7 +218,7 @@ def _filter_kernel(Y, t0, t1, Rn, V, block, zero_cols, parent, joint, axis, x_st
             else:  # at x̃ the prior's D is the identity: the same step, applied by retraction
                 x[block] = _nb_state_retract(xt_b, -(S @ (JtV @ ro)), rot_b)
             _residual_into(y, x, parent, joint, axis, x_start, x_end, cpl, cpl_tab, col_of,
-                           col_end, sens_seg, sens_type, y_start, r_start, False, r, pred, J, p, q, Rw, Jp, Jw)
+                           col_end, sens_seg, sens_type, y_start, r_start, NOJAC, r, pred, J, p, q, Rw, Jp, Jw)
             ro = r[idx].copy()
             if nrot == 0:
                 d = x[block] - xt_b
@@ -248,7 +252,7 @@ def _filter_kernel(Y, t0, t1, Rn, V, block, zero_cols, parent, joint, axis, x_st
                     else:
                         xn[block] = _nb_state_retract(x[block], s * dx, rot_b)
                     _residual_into(y, xn, parent, joint, axis, x_start, x_end, cpl, cpl_tab, col_of,
-                                   col_end, sens_seg, sens_type, y_start, r_start, False, r, pred,
+                                   col_end, sens_seg, sens_type, y_start, r_start, NOJAC, r, pred,
                                    J, p, q, Rw, Jp, Jw)
                     fresh = False
                     rn = r[idx]
@@ -267,7 +271,7 @@ def _filter_kernel(Y, t0, t1, Rn, V, block, zero_cols, parent, joint, axis, x_st
                 x = xn
                 c = cn
                 _residual_into(y, x, parent, joint, axis, x_start, x_end, cpl, cpl_tab, col_of,
-                               col_end, sens_seg, sens_type, y_start, r_start, True, r, pred, J, p, q, Rw, Jp, Jw)
+                               col_end, sens_seg, sens_type, y_start, r_start, JAC, r, pred, J, p, q, Rw, Jp, Jw)
                 fresh = True
                 Jo = _observed_block(J, idx, zero_cols)
                 ro = r[idx]
@@ -279,7 +283,7 @@ def _filter_kernel(Y, t0, t1, Rn, V, block, zero_cols, parent, joint, axis, x_st
             # a Jacobian (the seed recomputes everything; saves one Jacobian per frame).
             if not fresh:
                 _residual_into(y, x, parent, joint, axis, x_start, x_end, cpl, cpl_tab, col_of,
-                               col_end, sens_seg, sens_type, y_start, r_start, False, r, pred, J, p, q, Rw,
+                               col_end, sens_seg, sens_type, y_start, r_start, NOJAC, r, pred, J, p, q, Rw,
                                Jp, Jw)
             if nrot == 0:
                 H = Pinv + np.ascontiguousarray(Jo.T) @ Vinv @ Jo

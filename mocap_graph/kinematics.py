@@ -352,9 +352,10 @@ def _forward_batch(X, parent, joint, axis, x_start, x_end, coupling, coupling_ta
     R = np.empty((n, 3, 3))
     dummy = np.zeros((n, 3, 0))
     col_of = np.arange(X.shape[1])
+    nojac = T < 0  # a runtime False: one compiled _forward for every caller
     for t in range(T):
         _forward(X[t], parent, joint, axis, x_start, x_end, coupling, coupling_table, col_of, x_end,
-                 False, P[t], Q[t], R, dummy, dummy)
+                 nojac, P[t], Q[t], R, dummy, dummy)
     return P, Q
 
 
@@ -377,7 +378,7 @@ def forward_kinematics(model: KinematicModel, X) -> Pose:
     if X.ndim != 2 or X.shape[1] != model.nX:
         raise DataShapeError(f"states must have {model.nX} entries per frame (model nX), got shape {X.shape}")
     k = kernel_arrays(model)
-    P, Q = _forward_batch(np.ascontiguousarray(X), k.parent, k.joint, k.axis, k.x_start, k.x_end,
+    P, Q = _forward_batch(np.require(X, dtype=float, requirements=("C", "W")), k.parent, k.joint, k.axis, k.x_start, k.x_end,
                           k.coupling, k.coupling_table)
     return Pose(P, Q)
 

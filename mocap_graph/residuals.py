@@ -133,17 +133,12 @@ def _residual_batch(Y, X, parent, joint, axis, x_start, x_end, coupling, couplin
     R = np.empty((n, 3, 3))
     Jp = np.zeros((n, 3, nX if with_jac else 0))
     Jw = np.zeros((n, 3, nX if with_jac else 0))
-    Jdummy = np.zeros((nR, 0))
     col_of = np.arange(nX)  # all columns
     for t in range(T):
-        if with_jac:
-            _residual_into(Y[t], X[t], parent, joint, axis, x_start, x_end, coupling,
-                           coupling_table, col_of, x_end, sens_seg, sens_type, y_start, r_start,
-                           True, rr[t], pp[t], JJ[t], p, q, R, Jp, Jw)
-        else:
-            _residual_into(Y[t], X[t], parent, joint, axis, x_start, x_end, coupling,
-                           coupling_table, col_of, x_end, sens_seg, sens_type, y_start, r_start,
-                           False, rr[t], pp[t], Jdummy, p, q, R, Jp, Jw)
+        # with_jac passed on as a runtime flag (one compiled kinematics for both cases)
+        _residual_into(Y[t], X[t], parent, joint, axis, x_start, x_end, coupling,
+                       coupling_table, col_of, x_end, sens_seg, sens_type, y_start, r_start,
+                       with_jac, rr[t], pp[t], JJ[t], p, q, R, Jp, Jw)
     return rr, pp, JJ
 
 
@@ -168,9 +163,10 @@ def _residual_batch_columns(Y, X, parent, joint, axis, x_start, x_end, coupling,
     R = np.empty((n, 3, 3))
     Jp = np.zeros((n, 3, nC))
     Jw = np.zeros((n, 3, nC))
+    jac = T >= 0  # a runtime True (see _residual_batch)
     for t in range(T):
         _residual_into(Y[t], X[t], parent, joint, axis, x_start, x_end, coupling, coupling_table,
-                       col_of, col_end, sens_seg, sens_type, y_start, r_start, True, rr[t], pp[t],
+                       col_of, col_end, sens_seg, sens_type, y_start, r_start, jac, rr[t], pp[t],
                        JJ[t], p, q, R, Jp, Jw)
     return rr, pp, JJ
 
@@ -240,7 +236,16 @@ def check_measurements(model: KinematicModel, Y, *, frames_axis: int = 0, min_fr
         raise DataShapeError(
             f"{what}: row {i + 1} ({model.measurement_names[i]}), frame {t + 1}: value {Y[t, i]} "
             "is infinite; use NaN for missing data")
-    return _normalise_quaternions(model, np.ascontiguousarray(Y), what)
+    return _normalise_quaternions(model, _kernel_ready(Y), what)
+
+
+def _kernel_ready(a: np.ndarray) -> np.ndarray:
+    """``a`` as a C-contiguous, writable float array (a copy only when it is not one already).
+
+    Numba compiles a kernel once per argument type, and a read-only array (a frozen result, a
+    ``broadcast_to`` view) is another type: passing every array writable keeps one compiled
+    version of each kernel (first-run compile time)."""
+    return np.require(a, dtype=float, requirements=("C", "W"))
 
 
 def _normalise_quaternions(model: KinematicModel, Y: np.ndarray, what: str) -> np.ndarray:
@@ -305,7 +310,7 @@ def _check_states(model: KinematicModel, X) -> np.ndarray:
     if not np.all(np.isfinite(X)):
         t, i = np.argwhere(~np.isfinite(X))[0]
         raise DataShapeError(f"state entry {i + 1} ({model.state_names[i]}), frame {t + 1} is {X[t, i]}")
-    return np.ascontiguousarray(X)
+    return _kernel_ready(X)
 
 
 def evaluate_residuals(model: KinematicModel, Y, X, *, jacobian: bool = True,

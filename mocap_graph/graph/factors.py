@@ -633,9 +633,9 @@ def _observed_rows(model: KinematicModel, Y: np.ndarray) -> np.ndarray:
     """(T, nR) rows observed in each frame: the NaN pattern of the residual (the missing-data
     rule of :mod:`..residuals`), which depends on the measurements only."""
     k = kernel_arrays(model)
-    X = np.tile(np.zeros(model.nX), (1, 1))
-    # the NaN pattern of r depends on y only, so any finite state gives it
-    X = np.ascontiguousarray(np.broadcast_to(X, (Y.shape[0], model.nX)))
+    # the NaN pattern of r depends on y only, so any finite state gives it (a writable array:
+    # a read-only one would be another numba specialisation)
+    X = np.zeros((Y.shape[0], model.nX))
     r, _, _ = _residual_batch(Y, X, k.parent, k.joint, k.axis, k.x_start, k.x_end, k.coupling,
                               k.coupling_table, k.sensor_segments, k.sensor_type, k.y_start,
                               k.r_start, k.nR, False)
