@@ -197,9 +197,10 @@ option_values = st.one_of(st.sampled_from([-1, 0, 1, 2, 0.5, -0.5, 1e9, np.nan, 
 
 
 @settings(FEW, max_examples=40)
-@given(st.sampled_from(["FilterConfig", "RobustLoss", "SmootherConfig"]), st.data())
+@given(st.sampled_from(["FilterConfig", "RobustLoss", "SmootherConfig", "IncrementalConfig"]), st.data())
 def test_random_options_raise_only_option_errors(cls_name, data):
-    cls = {"FilterConfig": FilterConfig, "RobustLoss": RobustLoss, "SmootherConfig": mg.SmootherConfig}[cls_name]
+    cls = {"FilterConfig": FilterConfig, "RobustLoss": RobustLoss, "SmootherConfig": mg.SmootherConfig,
+           "IncrementalConfig": mg.IncrementalConfig}[cls_name]
     fields = [f for f in cls.__dataclass_fields__ if not f.startswith("_")]
     name = data.draw(st.sampled_from(fields))
     value = data.draw(option_values)

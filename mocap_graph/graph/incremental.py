@@ -108,6 +108,19 @@ class IncrementalConfig:
 
     def __post_init__(self) -> None:
         check_rotations(self.rotations)
+        for name in ("lag", "max_iter", "polish_iterations", "progress"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
+                raise OptionError(f"IncrementalConfig.{name} must be an integer, got {v!r}")
+        for name in ("rel_tol", "step_factor", "min_step"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) or not np.isfinite(v):
+                raise OptionError(f"IncrementalConfig.{name} must be a finite number, got {v!r}")
+        if self.rel_tol < 0 or self.min_step <= 0:
+            raise OptionError(f"IncrementalConfig: rel_tol must be >= 0 and min_step > 0, got {self.rel_tol}, {self.min_step}")
+        if self.polish_iterations < 0 or self.progress < 0:
+            raise OptionError("IncrementalConfig: polish_iterations and progress must be >= 0, got "
+                              f"{self.polish_iterations}, {self.progress}")
         if self.lag < 0:
             raise OptionError(f"lag must be >= 0, got {self.lag}")
         if self.max_iter < 1:
