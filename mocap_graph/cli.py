@@ -415,6 +415,19 @@ def _check_inputs(args: argparse.Namespace) -> None:
                               f"(known: {', '.join(known)})")
         if what == "mapping" and Path(f).suffix.lower() not in (".csv", ".yaml", ".yml"):
             raise OptionError(f"mapping file {f}: expected .csv or .yaml")
+    scale = getattr(args, "scale", None)
+    if isinstance(scale, str):
+        if not Path(scale).is_file():
+            raise DataNotFoundError(f"--scale setup file {scale} does not exist")
+    if (scale is not None or getattr(args, "export_osim", None)) and Path(args.model).suffix.lower() != ".osim":
+        raise OptionError(f"--scale and --export-osim need an OpenSim model (.osim), got {args.model}")
+    exp = getattr(args, "export_osim", None)
+    if exp is not None:
+        e = Path(exp).expanduser()
+        if e.suffix.lower() != ".osim":
+            raise OptionError(f"--export-osim {exp}: the file name must end in .osim")
+        if not e.resolve().parent.is_dir():
+            raise OptionError(f"--export-osim {exp}: its folder {e.resolve().parent} does not exist")
     out = getattr(args, "out", None)
     if out is not None:
         o = Path(out).expanduser()
@@ -461,13 +474,38 @@ def cmd_fit(args: argparse.Namespace) -> int:
     _check_inputs(args)
     bar = _Progress()
     try:
-        res = fit(args.model, args.data, static=args.static, mapping=args.map, method=args.method,
-                  up_axis=args.up_axis, estimate=args.estimate, progress=bar)
+        if args.scale is not None:
+            from .fit import load_model
+            from .scaling import export_scaled_osim, fit_scaled, scale_model, setup_groups
+
+            lm = load_model(args.model)
+            bodies: Any = None
+            if isinstance(args.scale, str):
+                bodies = {g: tuple(b for b in bs if b in lm.osim.body_segments)
+                          for g, bs in setup_groups(args.scale).items()}
+            sf = fit_scaled(scale_model(lm.osim, bodies=bodies), args.data, static=args.static, mapping=args.map,
+                            method=args.method, up_axis=args.up_axis, progress=bar)
+            res = sf.result
+        else:
+            res = fit(args.model, args.data, static=args.static, mapping=args.map, method=args.method,
+                      up_axis=args.up_axis, estimate=args.estimate, progress=bar)
     finally:
         bar.close()
     print(res.summary())
+    if args.scale is not None:
+        print("scale factors (estimate ± standard error):")
+        for g, v in sf.factors.items():
+            print(f"  {g:<12} {float(np.ravel(v)[0]) if np.size(v) == 1 else np.round(v, 4)} "
+                  f"± {np.round(sf.factors_stderr[g], 4)}")
     out = Path(args.out)
     paths = res.write(out)
+    if args.export_osim:
+        if args.scale is not None:
+            paths.append(export_scaled_osim(sf, args.export_osim))
+        else:
+            ex = res.export_osim(args.export_osim)
+            paths.append(ex.path)
+            print(f"calibrated model: {len(ex.markers_moved)} markers and {len(ex.frames_moved)} joint frames moved")
     if args.plots:
         from .errors import MissingExtraError
 
@@ -606,6 +644,11 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--method", default="smoother", choices=["filter", "smoother", "both"],
                    help="batch smoother (default), Gauss-Newton filter, or both (compared)")
     f.add_argument("--plots", action="store_true", help="also write PNG figures (extra 'plot')")
+    f.add_argument("--scale", nargs="?", const=True, default=None, metavar="SETUP",
+                   help="estimate per-body scale factors (an .osim model; optionally OpenSim's Scale setup "
+                        "XML for the body groups; docs/scaling.md)")
+    f.add_argument("--export-osim", default=None, metavar="PATH",
+                   help="also write the calibrated (or scaled) model as an .osim (OpenSim loads it)")
     f.set_defaults(func=cmd_fit)
     cp = sub.add_parser("compare", help="Gauss-Newton filter vs batch smoother on one trial",
                         description="Run the Gauss-Newton filter and the batch smoother on one trial "

@@ -356,6 +356,18 @@ class FitResult:
             lines.append(self.comparison)
         return "\n".join(lines)
 
+    def export_osim(self, path: str | Path, *, template: str | Path | None = None,
+                    marker_set: str | Path | None = None) -> Any:
+        """The calibrated model as an ``.osim`` (:func:`mocap_graph.io.export_osim`: moved markers
+        and joint frames, OpenSim loads it); ``template`` defaults to the ``.osim`` fitted. For a
+        scaled fit use :func:`mocap_graph.scaling.export_scaled_osim`."""
+        from .io.osim_export import export_osim
+
+        if any(n.startswith("scale.") for n in self.model.model.names):
+            raise OptionError("this result is of a scaled model: write it with "
+                              "mocap_graph.scaling.export_scaled_osim(scale_fit, path)")
+        return export_osim(self, template, path, marker_set=marker_set)
+
     def write(self, out_dir: str | Path) -> list[Path]:
         """Write every output into ``out_dir`` (created if needed); returns the paths.
 

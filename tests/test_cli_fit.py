@@ -123,6 +123,9 @@ def _bad_cases(data_dir, tmp_path):
         (["fit", model, walk, "--out", tmp_path / "afile"], "afile"),
         (["fit", model, walk, "--map", bad_map], "NoSuchMarker"),
         (["compare", model, tmp_path / "nope.c3d"], "nope.c3d"),
+        (["fit", model, walk, "--export-osim", tmp_path / "nofolder" / "m.osim"], "nofolder"),
+        (["fit", model, walk, "--export-osim", tmp_path / "m.txt"], "m.txt"),
+        (["fit", model, walk, "--scale", tmp_path / "nosetup.xml"], "nosetup.xml"),
     ]
 
 
@@ -223,3 +226,34 @@ def test_progress_is_a_bar_on_a_terminal_with_tqdm_and_lines_otherwise(monkeypat
     plain = cli._Progress()
     plain("solving")
     assert plain.bar is None and "solving" in capsys.readouterr().err
+
+
+def test_fit_export_osim_writes_a_model_opensim_loads_with_our_markers(data_dir, tmp_path, capsys):
+    osim = pytest.importorskip("opensim")
+    from mocap_graph.io import MarkerData, read_trc
+    from mocap_graph.io.writers import write_trc
+
+    g = data_dir / "opensim_gait2354"
+    w = read_trc(g / "subject01_walk1.trc")
+    s = read_trc(g / "subject01_static.trc")
+    short = write_trc(tmp_path / "walk.trc", MarkerData(w.labels, w.Y[:40], w.rate, w.units, w.time[:40]))
+    static = write_trc(tmp_path / "static.trc", MarkerData(s.labels, s.Y[:20], s.rate, s.units, s.time[:20]))
+    target = tmp_path / "calibrated.osim"
+    assert main(["fit", str(g / "subject01_simbody.osim"), str(short), "--static", str(static),
+                 "--out", str(tmp_path / "o"), "--export-osim", str(target)]) == 0
+    out = capsys.readouterr().out
+    assert "markers and" in out and "joint frames moved" in out
+    model = osim.Model(str(target))
+    state = model.initSystem()
+    # a calibrated marker sits where the calibration put it (our constants, in metres)
+    import json
+
+    cal = {c["name"]: c for c in json.loads((tmp_path / "o" / "calibration.json").read_text(encoding="utf-8"))["constants"]}
+    moved = [n[:-len(".offset.x")] for n, c in cal.items() if c["estimated"] and n.endswith(".offset.x")]
+    assert moved
+    ms = model.getMarkerSet()
+    name = moved[0]
+    loc = ms.get(name).get_location()
+    ours = [cal[f"{name}.offset.{a}"]["value"] for a in "xyz"]
+    assert np.allclose([loc.get(0), loc.get(1), loc.get(2)], ours, atol=1e-9)
+    assert state is not None
