@@ -1,5 +1,5 @@
 """Results that say when they are unsure, and glitches that do not wreck them (the trust issue's
-basic cases; the 30-trial study is tests/test_trust.py)."""
+basic cases; the 30-trial study is bench/trust_study.py: it takes hours, so it is not a test)."""
 
 from __future__ import annotations
 
