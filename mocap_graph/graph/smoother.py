@@ -152,7 +152,9 @@ class SmootherConfig:
     """Options of the batch smoother.
 
     ``max_iter`` (50): Gauss-Newton iterations at most per solve; ``rel_tol`` (1e-6): stop when
-    ``(F_old - F_new) <= rel_tol * max(1, F_new)`` (GTSAM's own optimizers default to 1e-5; on the
+    ``(F_old - F_new) <= rel_tol * max(1, F_new)`` and the full Gauss-Newton step changes ``F``
+    by no more than that either (after a step the line search had to cut, a small decrease is
+    no sign of convergence: docs/method.md, 'Convergence') (GTSAM's own optimizers default to 1e-5; on the
     hand recording the iterations past 1e-6 move states by ~0.01 mm, 1% of their standard
     error); ``max_halvings`` (30) line-search halvings.
 
@@ -1084,6 +1086,7 @@ def _gauss_newton(problem: GraphProblem, cfg: SmootherConfig, Xp, w):
                 acc = None
         s = 1.0
         accepted = False
+        F_full = float("inf")
         for _ in range(cfg.max_halvings + 1):
             if acc is None:
                 Xn, wn = problem.retract(Xp, w, dX, dw, s)
@@ -1092,6 +1095,8 @@ def _gauss_newton(problem: GraphProblem, cfg: SmootherConfig, Xp, w):
                                          s * dw + 0.5 * s * s * aw, 1.0)
             with np.errstate(all="ignore"):
                 Fn = problem.objective(Xn, wn)
+            if s == 1.0 and np.isfinite(Fn):
+                F_full = Fn
             if Fn <= F:
                 accepted = True
                 break
@@ -1109,7 +1114,11 @@ def _gauss_newton(problem: GraphProblem, cfg: SmootherConfig, Xp, w):
                   f"{rec.seconds:.2f} s", file=sys.stderr)
         if callable(cfg.callback):
             cfg.callback(rec)
-        if dec <= cfg.rel_tol * max(1.0, abs(F)):
+        tol = cfg.rel_tol * max(1.0, abs(F))
+        # converged only when the full Gauss-Newton step is irrelevant too: after a cut step
+        # (the full one raised F by more than tol) a small decrease says nothing about the
+        # distance to the optimum (the crawl of docs/method.md, 'Convergence')
+        if dec <= tol and F_full - (F + dec) <= tol:
             stop = STOP_REL_TOL
             break
     return Xp, w, F, history, stop
