@@ -1,0 +1,86 @@
+"""The smoother's stopping rule on the synthetic five-finger hand (issue 9, "Converge").
+
+What these tests hold (docs/method.md, 'Convergence'): a reported convergence is real — when the
+smoother stops on ``rel_tol``, the full Gauss-Newton step from its answer changes the objective by
+at most ``rel_tol`` of it, and the answer is the optimum of a long plain run; a descent that has
+not converged says so (``stop_reason``, ``converged``, a warning). They do not hold that every
+trial converges within the cap: at ratio 1 the 200-frame hand still reaches the cap (measured).
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+
+import mocap_graph as mg
+from mocap_graph.errors import MocapGraphWarning
+from mocap_graph.graph import smoother as S
+
+FRAMES = 200
+
+
+@pytest.fixture(scope="module")
+def hand50():
+    setup, sim, pr = mg.simulate_five_finger_hand(FRAMES, seed=0, ratio=50.0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", MocapGraphWarning)
+        res = mg.smooth(setup.model, sim.Y, pr, config=S.SmootherConfig(marginals=False))
+    return setup, sim, pr, res
+
+
+def _full_step_change(res: S.SmootherResult) -> float:
+    """F(answer ⊕ full Gauss-Newton step) - F(answer), on the problem the answer solved."""
+    p = res.problem
+    Xp = [e.X[:, p.p_idx] for e in res.estimates]
+    w = res.W[[list(res.model.constant_indices).index(j) for j in p.w_idx]]
+    F0 = p.objective(Xp, w)
+    dX, dw, _, _ = S.solve_linear(p, Xp, w)
+    Xn, wn = p.retract(Xp, w, dX, dw, 1.0)
+    return float(p.objective(Xn, wn) - F0), float(F0)
+
+
+def test_reported_fields(hand50):
+    _, _, _, res = hand50
+    assert res.stop_reason in (S.STOP_REL_TOL, S.STOP_NO_DESCENT, S.STOP_MAX_ITER)
+    assert res.iterations == len(res.history) >= 1
+    assert np.isfinite(res.gradient_norm) and res.gradient_norm >= 0.0
+    assert res.converged == (res.stop_reason != S.STOP_MAX_ITER)
+
+
+def test_rel_tol_stop_means_the_full_step_is_irrelevant(hand50):
+    # the old rule (decrease of one iteration below rel_tol) stopped this trial after a cut
+    # step with the gradient norm at 85 and F 2.3e-4 above the optimum
+    _, _, _, res = hand50
+    assert res.stop_reason == S.STOP_REL_TOL
+    assert res.iterations <= S.SmootherConfig().max_iter
+    change, F0 = _full_step_change(res)
+    assert np.isclose(F0, res.objective, rtol=1e-12)
+    assert change <= S.SmootherConfig().rel_tol * F0
+
+
+def test_same_optimum_as_a_long_plain_run(hand50):
+    setup, sim, pr, res = hand50
+    long = mg.smooth(setup.model, sim.Y, pr,
+                     config=S.SmootherConfig(marginals=False, outliers=None, init=res.start,
+                                             max_iter=400, rel_tol=0.0, warn=False))
+    assert res.info["n_outliers"] == 0  # clean data: the same problem as the plain run's
+    # measured: 4.9e-6 relative above the long run (237 iterations, gradient norm 3e-4)
+    assert long.objective <= res.objective <= long.objective * (1 + 1e-5)
+    assert long.gradient_norm < 1e-2 * res.gradient_norm + 1e-6
+
+
+def test_no_false_convergence_at_ratio_one():
+    # the original's settings: the old rule reported convergence here after 58 iterations at a
+    # gradient norm of 9.5; either a real convergence or an honest "not converged" with a warning
+    setup, sim, pr = mg.simulate_five_finger_hand(FRAMES, seed=0, ratio=1.0)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", MocapGraphWarning)
+        res = mg.smooth(setup.model, sim.Y, pr, config=S.SmootherConfig(marginals=False))
+    if res.stop_reason == S.STOP_REL_TOL:
+        change, F0 = _full_step_change(res)
+        assert change <= S.SmootherConfig().rel_tol * F0
+    else:
+        assert not res.converged
+        assert any("did not converge" in str(w.message) for w in caught)
