@@ -73,6 +73,7 @@ def smoother_vs_filter(n_frames: int, seed: int = 0) -> dict:
                 smoother_seconds=t_s, smoother_iterations=len(res.history),
                 smoother_converged=bool(res.converged),
                 stop_reason=str(res.info.get("stop_reason", "")) or None,
+                smoother_gradient_norm=float(res.gradient_norm), smoother_start=res.start,
                 smoother_timings={k: float(v) for k, v in res.timings.items()},
                 smoother_objective=float(res.objective), filter_objective=F_f,
                 time_ratio=t_s / t_f)
@@ -143,7 +144,8 @@ def main(argv=None) -> dict:
     print(f"  {'Gauss-Newton filter':<28} {sv['filter_seconds']:>9.2f} {sv['filter_iterations_per_frame']:>11.2f} "
           f"{'':>10}  (mean iterations per frame)")
     print(f"  {'default smoother':<28} {sv['smoother_seconds']:>9.2f} {sv['smoother_iterations']:>11d} "
-          f"{str(sv['smoother_converged']):>10}  {sv['stop_reason']}")
+          f"{str(sv['smoother_converged']):>10}  {sv['stop_reason']} (gradient norm "
+          f"{sv['smoother_gradient_norm']:.3g}, start {sv['smoother_start']!r})")
     print(f"  smoother / filter time {sv['time_ratio']:.2f}x (target <= 8x); objective smoother "
           f"{sv['smoother_objective']:.6g}, filter trajectory {sv['filter_objective']:.6g}", flush=True)
     ld = filters_under_load(args.filter_frames, args.load_seconds, args.repeats)
