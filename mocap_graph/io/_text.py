@@ -24,7 +24,7 @@ from pathlib import Path
 
 from ..errors import DataNotFoundError, FileFormatError, MocapGraphWarning
 
-__all__ = ["number", "read_lines", "check_last_row"]
+__all__ = ["check_increasing", "check_last_row", "number", "opensim_header", "read_lines", "split_fields"]
 
 _NUMBER = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?")
 
@@ -83,3 +83,42 @@ def check_last_row(path: Path, lines: list[str], ends_with_newline: bool, data_l
         raise FileFormatError(path, data_lines[-1] + 1, f"the file ends in this row without a line end and the row "
                               f"is shorter than the one before it ({len(last)} fields vs {len(prev)}, or fewer "
                               f"decimals): a cut-off copy? Complete the row or delete it")
+
+
+def split_fields(text: str) -> list[str]:
+    """Fields of a line of an OpenSim table: tab-separated when it holds a tab, else blanks."""
+    return [f.strip() for f in text.split("\t")] if "\t" in text else text.split()
+
+
+def opensim_header(path: Path, lines: list[str], what: str) -> tuple[int, dict[str, str], dict[str, int]]:
+    """``(end, header, header_line)`` of an OpenSim ``.mot``/``.sto`` table: the 0-based index of
+    its ``endheader`` line, the ``key=value`` pairs above it and the 1-based line of each key.
+    No ``endheader`` is a :class:`FileFormatError` naming ``what`` the file should be."""
+    try:
+        end = next(i for i, t in enumerate(lines) if t.strip().lower() == "endheader")
+    except StopIteration:
+        raise FileFormatError(path, None, f"no 'endheader' line; is this an {what}?") from None
+    header: dict[str, str] = {}
+    header_line: dict[str, int] = {}
+    for i, t in enumerate(lines[:end]):
+        if "=" in t:
+            k, v = t.split("=", 1)
+            header[k.strip()] = v.strip()
+            header_line[k.strip()] = i + 1
+    return end, header, header_line
+
+
+def check_increasing(path: Path, data_lines: list[int], v, what: str) -> None:
+    """Raise a :class:`FileFormatError` naming the line where the column ``v`` (one value per data
+    row; ``data_lines`` their 0-based line indices) is missing or does not increase."""
+    import numpy as np
+
+    v = np.asarray(v, float)
+    miss = np.flatnonzero(np.isnan(v))
+    if miss.size:
+        raise FileFormatError(path, data_lines[int(miss[0])] + 1, f"the {what} is missing")
+    bad = np.flatnonzero(np.diff(v) <= 0)
+    if bad.size:
+        i = int(bad[0])
+        raise FileFormatError(path, data_lines[i + 1] + 1, f"{what} {v[i + 1]:g} does not increase (line "
+                              f"{data_lines[i] + 1} has {v[i]:g}); a duplicated or misplaced row?")

@@ -40,7 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import FileFormatError, MocapGraphWarning, OptionError
-from ._text import check_last_row, number, read_lines
+from ._text import check_increasing, check_last_row, number, read_lines
 from .trc import MarkerData
 
 __all__ = ["read_csv_markers", "LENGTH_UNITS"]
@@ -167,14 +167,7 @@ def read_csv_markers(path: str | Path, *, units: str | None = None, rate: float 
     P[np.any(np.isnan(P), axis=2) | np.all(P == 0.0, axis=2)] = np.nan
 
     def increasing(v: np.ndarray, what: str) -> None:
-        miss = np.flatnonzero(np.isnan(v))
-        if miss.size:
-            raise FileFormatError(path, data_lines[int(miss[0])] + 1, f"the {what} is missing")
-        bad = np.flatnonzero(np.diff(v) <= 0)
-        if bad.size:
-            i = int(bad[0])
-            raise FileFormatError(path, data_lines[i + 1] + 1, f"{what} {v[i + 1]:g} does not increase (line "
-                                  f"{data_lines[i] + 1} has {v[i]:g}); a duplicated or misplaced row?")
+        check_increasing(path, data_lines, v, what)
 
     if time_col is not None:
         time = D[:, time_col] * time_scale

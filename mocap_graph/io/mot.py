@@ -33,7 +33,7 @@ import numpy as np
 import warnings
 
 from ..errors import FileFormatError, MocapGraphWarning
-from ._text import check_last_row, number, read_lines
+from ._text import check_last_row, number, opensim_header, read_lines, split_fields
 
 __all__ = ["Coordinates", "read_mot"]
 
@@ -69,8 +69,7 @@ class Coordinates:
 _YES, _NO = ("yes", "true", "1"), ("no", "false", "0")
 
 
-def _split(text: str) -> list[str]:
-    return [f.strip() for f in text.split("\t")] if "\t" in text else text.split()
+_split = split_fields
 
 
 def read_mot(path: str | Path) -> Coordinates:
@@ -78,17 +77,7 @@ def read_mot(path: str | Path) -> Coordinates:
     expected and actual value."""
     path = Path(path)
     lines, ends_nl = read_lines(path, "OpenSim .mot/.sto file")
-    try:
-        end = next(i for i, t in enumerate(lines) if t.strip().lower() == "endheader")
-    except StopIteration:
-        raise FileFormatError(path, None, "no 'endheader' line; is this an OpenSim .mot/.sto file?") from None
-    header: dict[str, str] = {}
-    header_line: dict[str, int] = {}
-    for i, t in enumerate(lines[:end]):
-        if "=" in t:
-            k, v = t.split("=", 1)
-            header[k.strip()] = v.strip()
-            header_line[k.strip()] = i + 1
+    end, header, header_line = opensim_header(path, lines, "OpenSim .mot/.sto file")
     flag = header.get("inDegrees", "no").lower()
     if flag not in _YES + _NO:
         raise FileFormatError(path, header_line["inDegrees"], f"inDegrees must be yes or no, got {flag!r}")

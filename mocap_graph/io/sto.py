@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import DataShapeError, FileFormatError, MocapGraphWarning
-from ._text import check_last_row, number, read_lines
+from ._text import check_last_row, number, opensim_header, read_lines, split_fields
 
 __all__ = ["OrientationData", "read_sto_quaternions"]
 
@@ -73,8 +73,7 @@ class OrientationData:
         return OrientationData(tuple(labels), self.Q[:, cols].copy(), self.time, self.rate)
 
 
-def _split(text: str) -> list[str]:
-    return [f.strip() for f in text.split("\t")] if "\t" in text else text.split()
+_split = split_fields
 
 
 def read_sto_quaternions(path: str | Path) -> OrientationData:
@@ -84,17 +83,7 @@ def read_sto_quaternions(path: str | Path) -> OrientationData:
     """
     path = Path(path)
     lines, ends_nl = read_lines(path, "OpenSim quaternion .sto file")
-    try:
-        end = next(i for i, t in enumerate(lines) if t.strip().lower() == "endheader")
-    except StopIteration:
-        raise FileFormatError(path, None, "no 'endheader' line; is this an OpenSim .sto file?") from None
-    header: dict[str, str] = {}
-    hline: dict[str, int] = {}
-    for i, t in enumerate(lines[:end]):
-        if "=" in t:
-            key, val = t.split("=", 1)
-            header[key.strip()] = val.strip()
-            hline[key.strip()] = i + 1
+    end, header, hline = opensim_header(path, lines, "OpenSim .sto file")
     if "DataType" in header and header["DataType"].lower() != "quaternion":
         raise FileFormatError(path, hline["DataType"], f"DataType is {header['DataType']!r}, expected Quaternion "
                               f"(an orientation table); coordinates are read by read_mot")
