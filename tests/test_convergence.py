@@ -4,7 +4,9 @@ What these tests hold (docs/method.md, 'Convergence'): a reported convergence is
 smoother stops on ``rel_tol``, the full Gauss-Newton step from its answer changes the objective by
 at most ``rel_tol`` of it, and the answer is the optimum of a long plain run; a descent that has
 not converged says so (``stop_reason``, ``converged``, a warning). They do not hold that every
-trial converges within the cap: at ratio 1 the 200-frame hand still reaches the cap (measured).
+trial converges within the cap: at ratio 1 the 200-frame hand still reaches the cap, and on
+seed 1 (ratio 50) the smoother stops on ``rel_tol`` 2.8e-3 above a long plain run's objective
+(measured; docs/method.md, 'Convergence'), so the optimum test holds for seed 0 only.
 """
 
 from __future__ import annotations
