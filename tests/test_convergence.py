@@ -32,8 +32,9 @@ def hand50():
     return setup, sim, pr, res
 
 
-def _full_step_change(res: S.SmootherResult) -> float:
-    """F(answer ⊕ full Gauss-Newton step) - F(answer), on the problem the answer solved."""
+def _full_step_change(res: S.SmootherResult) -> tuple[float, float]:
+    """(F(answer ⊕ full Gauss-Newton step) - F(answer), F(answer)), on the problem the answer
+    solved."""
     p = res.problem
     Xp = [e.X[:, p.p_idx] for e in res.estimates]
     w = res.W[[list(res.model.constant_indices).index(j) for j in p.w_idx]]
