@@ -2,8 +2,8 @@
 capture, with calibrated uncertainty (after Todorov 2007), on a GTSAM factor graph.
 
 Pipeline: model -> kinematics -> residuals -> priors -> estimators (filters, graph smoother,
-incremental) -> observability -> results; on top of it, :func:`fit` (a lab's files to results)
-and :func:`run_study` (many subjects, on Dask). The original toolbox's functions are in
+incremental) -> observability -> results; on top of it, :func:`mocap_graph.fit.fit` (a lab's
+files to results) and :func:`run_study` (many subjects, on Dask). The original toolbox's functions are in
 :mod:`mocap_graph.compat`.
 """
 
@@ -18,8 +18,6 @@ from .errors import OptionError as OptionError
 from .errors import OsimFormatError as OsimFormatError
 from .filters import FilterConfig as FilterConfig
 from .fit import FitResult as FitResult
-from .fit import compare as compare
-from .fit import fit as fit
 from .fit import load_model as load_model
 from .filters import extended_kalman_filter as extended_kalman_filter
 from .filters import gauss_newton_filter as gauss_newton_filter

@@ -415,7 +415,10 @@ def test_fit_export_markers_and_opensim_ik(gait_fits, data_dir, tmp_path, estima
     sub = _gait_files(data_dir)[0]
     imp = r.model.osim
     out = export_osim(r, None, tmp_path / "fit.osim")  # the template: the .osim the fit loaded
-    assert len(out.markers_moved) > 30  # the fit moved markers
+    # the fit moved exactly the markers whose offsets it estimated (estimate="markers" keeps the
+    # root's and the end segments' markers known: docs/fit.md)
+    est = {n.split(".offset.")[0] for n, e in zip(r.constants, r.estimated) if e and ".offset." in n}
+    assert len(out.markers_moved) >= 15 and set(out.markers_moved) <= est
     # estimate="markers" keeps the joints; "all" moves joint frames too
     assert (len(out.frames_moved) > 5) == (estimate == "all")
     walk = r.trials[-1]
