@@ -309,3 +309,22 @@ def test_smoother_with_block_diagonal_V_matches_dense_whitening(monkeypatch):
     ea, eb = a.estimates[0], b.estimates[0]
     assert np.allclose(ea.X, eb.X, rtol=1e-9, atol=1e-9)
     assert np.allclose(ea.Err, eb.Err, rtol=1e-9, atol=1e-12)
+
+
+def test_smoother_singular_system_is_a_data_shape_error_not_a_raw_gtsam_error():
+    """datV 1e-4 on a 40-frame arm trial (prior/noise scales 2e6 apart: under MAX_SCALE_RATIO)
+    made GTSAM raise its raw 'Indeterminate linear system' RuntimeError; now a DataShapeError
+    naming the trial and frames and what to check."""
+    import warnings
+
+    from mocap_graph.priors import compressed_priors
+
+    arm, sim, pr = mg.simulate_three_link(40, seed=0)
+    p = compressed_priors(arm.model, 0.05, arm.datS, arm.datR, 1e-4, arm.ratio, x0=pr.x0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        try:
+            mg.smooth(arm.model, sim.Y, p)
+        except DataShapeError as exc:
+            assert "singular at trial 1, frames" in str(exc) and "S0, R, V" in str(exc)
+        # (a working answer is fine too: what must not happen is a bare RuntimeError)

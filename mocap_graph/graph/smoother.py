@@ -1223,6 +1223,17 @@ def geodesic_acceleration(problem: GraphProblem, Xp, w, dX, dw):
     return aX, aw
 
 
+
+def _singular(where: str, exc: RuntimeError) -> Exception:
+    """GTSAM's "Indeterminate linear system" as a :class:`~mocap_graph.errors.DataShapeError`
+    naming where and what to check (other RuntimeErrors pass through unchanged)."""
+    if "Indeterminate" not in str(exc):
+        return exc
+    return DataShapeError(
+        f"the smoother's linear system is singular at {where} (GTSAM: {str(exc).strip()}): an estimated "
+        "entry is determined by nothing, or the prior and noise scales (S0, R, V) are too far apart "
+        "for double precision; check them (docs/priors.md)")
+
 def solve_linear(problem: GraphProblem, Xp: list[np.ndarray], w: np.ndarray, chunk: int = CHUNK,
                  rhs: dict | None = None):
     """One Gauss-Newton linear solve at (Xp, w), eliminating chunk by chunk.
@@ -1270,7 +1281,10 @@ def solve_linear(problem: GraphProblem, Xp: list[np.ndarray], w: np.ndarray, chu
             o = gtsam.Ordering()
             for t in range(a, b):
                 o.push_back(int(keys[t]))
-            bn, boundary = g.eliminatePartialSequential(o)
+            try:
+                bn, boundary = g.eliminatePartialSequential(o)
+            except RuntimeError as exc:
+                raise _singular(f"trial {i + 1}, frames {a + 1}-{b}", exc) from None
             blocks += conditionals_of(bn, dims)
         if nwa and boundary is not None and boundary.size():
             w_graph.push_back(boundary)  # what the trial says about the constants
@@ -1278,7 +1292,10 @@ def solve_linear(problem: GraphProblem, Xp: list[np.ndarray], w: np.ndarray, chu
     if nwa:
         o = gtsam.Ordering()
         o.push_back(W_KEY)
-        bn = w_graph.eliminateSequential(o)
+        try:
+            bn = w_graph.eliminateSequential(o)
+        except RuntimeError as exc:
+            raise _singular("the constants", exc) from None
         c = bn.at(0)
         Rw = np.array(c.R(), copy=True)  # views into bn's storage: copy before it goes
         dw = np.linalg.solve(Rw, np.array(c.d(), copy=True))
