@@ -56,3 +56,30 @@ def random_segment_matrix(rng: np.random.Generator, n_segments: int) -> np.ndarr
             sensor = 2
         rows.append([parent, jt, sensor, ax, cat])
     return np.array(rows)
+
+
+def write_c3d(path, points, rate: float, labels, units: str | None = None) -> None:
+    """Write a C3D fixture with ezc3d in a fresh child process: points (4, M, T) (row 4 the
+    residual), rate in Hz, M labels. (ezc3d's writer fails inside a long pytest process once some
+    earlier test has run — "Wrong number or type of arguments for overloaded function
+    'Parameter_set'" on POINT:UNITS — which reproduces neither alone nor in a plain script; the
+    reader under test is unaffected, so the fixture is written where no such state exists.)"""
+    import pickle
+    import subprocess
+    import sys
+    import tempfile
+
+    import numpy as np
+
+    with tempfile.NamedTemporaryFile(suffix=".pkl", delete=False) as f:
+        pickle.dump((np.asarray(points, float), float(rate), list(labels), str(path), units), f)
+    code = ("import pickle, sys, ezc3d\n"
+            "pts, rate, labels, path, units = pickle.load(open(sys.argv[1], 'rb'))\n"
+            "c = ezc3d.c3d()\n"
+            "c['parameters']['POINT']['RATE']['value'] = [rate]\n"
+            "c['parameters']['POINT']['LABELS']['value'] = tuple(labels)\n"
+            "if units is not None:\n"
+            "    c.add_parameter('POINT', 'UNITS', [units])\n"
+            "c['data']['points'] = pts\n"
+            "c.write(path)\n")
+    subprocess.run([sys.executable, "-c", code, f.name], check=True, timeout=120, capture_output=True)

@@ -324,15 +324,12 @@ def test_z_up_c3d_fits_without_options(gait, walk_fit, tmp_path):
     ezc3d = pytest.importorskip("ezc3d")
     lm, walk, _ = gait
     P = walk.positions() @ np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]]).T  # y up -> z up
-    c = ezc3d.c3d()
-    c["parameters"]["POINT"]["RATE"]["value"] = [walk.rate]
-    c["parameters"]["POINT"]["LABELS"]["value"] = list(walk.labels)
-    c.add_parameter("POINT", "UNITS", ["mm"])
+    from helpers import write_c3d
+
     pts = np.ones((4, walk.n_markers, walk.n_frames))
     pts[:3] = np.nan_to_num(P, nan=0.0).transpose(2, 1, 0)  # 0 0 0: a gap, as C3D exporters write it
-    c["data"]["points"] = pts
     path = tmp_path / "walk_zup.c3d"
-    c.write(str(path))
+    write_c3d(path, pts, walk.rate, walk.labels, units="mm")
     r = fit(lm, path)
     notes = " ".join(r.notes)
     assert "up axis z" in notes and "units converted from mm" in notes

@@ -11,6 +11,8 @@ import pytest
 from mocap_graph.errors import MissingExtraError
 from mocap_graph.io import read_c3d
 
+from helpers import write_c3d
+
 
 def test_c3d_missing_extra_names_io(monkeypatch, tmp_path):
     p = tmp_path / "x.c3d"
@@ -25,15 +27,11 @@ def test_c3d_written_roundtrip(tmp_path):
     rng = np.random.default_rng(0)
     T, M = 20, 3
     xyz = rng.normal(0, 300, (3, M, T))
-    c = ezc3d.c3d()
-    c["parameters"]["POINT"]["RATE"]["value"] = [50.0]
-    c["parameters"]["POINT"]["LABELS"]["value"] = ("subj:A", "subj:B", "C")
     pts = np.ones((4, M, T))
     pts[:3] = xyz
     pts[:3, 1, 5] = np.nan  # a gap
-    c["data"]["points"] = pts
     p = tmp_path / "w.c3d"
-    c.write(str(p))
+    write_c3d(p, pts, 50.0, ("subj:A", "subj:B", "C"))
     d = read_c3d(p, strip_prefix=True)
     assert d.labels == ("A", "B", "C") and d.rate == 50.0 and d.n_frames == T
     expect = np.transpose(xyz, (2, 1, 0)).reshape(T, 3 * M)
@@ -178,16 +176,12 @@ def test_c3d_clean_file_reads_without_warning(data_dir):
 
 def test_c3d_all_zero_point_is_missing(tmp_path):
     ezc3d = pytest.importorskip("ezc3d")
-    c = ezc3d.c3d()
-    c["parameters"]["POINT"]["RATE"]["value"] = [100.0]
-    c["parameters"]["POINT"]["LABELS"]["value"] = ("A", "B")
     pts = np.ones((4, 2, 6))
     pts[:3] = np.arange(1.0, 37.0).reshape(3, 2, 6)
     pts[:3, 0, 2] = 0.0  # A at frame 2: all three exactly zero -> missing
     pts[:3, 1, 3] = [0.0, 0.0, 5.0]  # B at frame 3: a real position with two zeros
-    c["data"]["points"] = pts
     p = tmp_path / "z.c3d"
-    c.write(str(p))
+    write_c3d(p, pts, 100.0, ("A", "B"))
     d = read_c3d(p)
     assert np.isnan(d.Y[2, 0:3]).all()
     np.testing.assert_allclose(d.Y[3, 3:6], [0.0, 0.0, 5.0])
