@@ -210,17 +210,68 @@ def ours_rms(sf, wk, markers: list[str], time_range=IK_RANGE) -> dict:
                 per_marker_mm={m: float(np.sqrt(np.nanmean(e2[:, j])) * L) for j, m in enumerate(mk)})
 
 
+def _rms_per_coordinate(names, q, Q, scored) -> tuple[float, dict]:
+    d = np.degrees(q[:, scored] - Q[:, scored])
+    per = {names[j]: float(v) for j, v in zip(scored, np.sqrt(np.mean(d ** 2, axis=0)))}
+    return float(np.sqrt(np.mean(d ** 2))), dict(sorted(per.items(), key=lambda kv: -kv[1]))
+
+
 def opensim_ik_on_ours(sf, osr: dict) -> dict:
     """Our scaled model written by :func:`mocap_graph.scaling.export_scaled_osim`, OpenSim IK
-    on the walk with it (the IK setup's weights and window); RMS (deg) of OpenSim's rotational
-    coordinates minus ours over the window, per coordinate and over all."""
+    on it vs our walk angles: RMS (deg) over the rotational coordinates (mtp and locked ones
+    excluded), over all and per coordinate, for
+
+    - ``used``: the acceptance's comparison: every marker weight 1 (our noise model), no
+      coordinate tasks, accuracy 1e-8 (``tests/helpers.py`` ``opensim_ik``, as for the
+      calibrated export), fed the walk's samples our smoother used (its outliers missing),
+      every frame of the walk;
+    - ``all_samples``: the same with every observed sample (our outliers included);
+    - ``own_predicted_max_deg``: the largest difference when fed our own predicted markers
+      (the models agree: about 1e-4 deg);
+    - ``setup``: OpenSim's IK tool with ``subject01_Setup_IK.xml`` (its marker weights, the
+      coordinate tasks holding subtalar and mtp at 0 with weight 1000, 0.4-1.6 s): a different
+      estimator, for reference."""
     import opensim as osim
 
+    from mocap_graph.initial_pose import marker_segments
     from mocap_graph.io import read_mot
+    from mocap_graph.kinematics import forward_kinematics
     from mocap_graph.scaling import export_scaled_osim
+
+    sys.path.insert(0, str(ROOT / "tests"))
+    from helpers import opensim_ik
 
     tmp = Path(osr["dir"])
     out = export_scaled_osim(sf, tmp / "ours_scaled.osim")
+    imp = sf.scaled.imp
+    ti = [i for i, t in enumerate(sf.result.trials) if not t.static][0]
+    tr = sf.result.trials[ti]
+    X = sf.scaled.model.apply_couplings(np.asarray(tr.estimate.X, float))
+    names, Q = imp.state_to_coordinates(X)
+    free = [j for j, n in enumerate(names) if not imp.coordinate(n).locked]
+    names, Q = [names[j] for j in free], Q[:, free]
+    scored = [j for j, n in enumerate(names) if imp.coordinate(n).rotational and "mtp" not in n]
+    labels = list(tr.data.labels)
+    P = tr.data.positions()
+    Pu = P.copy()
+    mask = np.asarray(sf.result.outliers[ti], bool)
+    for k, mk in enumerate(imp.marker_names):
+        Pu[mask[:, k], labels.index(mk)] = np.nan
+    res: dict = {}
+    t0 = time.perf_counter()
+    for key, Y in (("used", Pu), ("all_samples", P)):
+        q = opensim_ik(out, dataclasses.replace(tr.data, Y=Y.reshape(tr.data.n_frames, -1)), names, Q[0])
+        rms, per = _rms_per_coordinate(names, q, Q, scored)
+        res[key] = dict(rms_deg=rms, per_coordinate_deg=per)
+    res["seconds_ik_used_and_all"] = time.perf_counter() - t0
+    res["outlier_samples"] = int(mask.sum())
+    L = {"m": 1.0, "cm": 100.0, "mm": 1000.0}[imp.length_unit]
+    Pp = np.full_like(P, np.nan)
+    Pp[:, [labels.index(mk) for mk in imp.marker_names]] = (
+        forward_kinematics(sf.scaled.model, X).p_world_segment[:, marker_segments(sf.scaled.model)] / L)
+    q = opensim_ik(out, dataclasses.replace(tr.data, Y=Pp.reshape(tr.data.n_frames, -1), units="m"), names, Q[0])
+    res["own_predicted_max_deg"] = float(np.degrees(np.abs(q[:, scored] - Q[:, scored])).max())
+    # OpenSim's IK tool with the setup file
     ik = osim.InverseKinematicsTool(str(tmp / "subject01_Setup_IK.xml"))
     ik.set_model_file(str(out))
     ik.setResultsDir(str(tmp))
@@ -233,19 +284,15 @@ def opensim_ik_on_ours(sf, osr: dict) -> dict:
     finally:
         os.chdir(cwd)
     mot = read_mot(tmp / "ik_ours.mot")
-    tr = [t for t in sf.result.trials if not t.static][0]
-    names, vals, _, rot = sf.result.coordinates(trial=sf.result.trials.index(tr))
     rows = [int(np.argmin(np.abs(tr.data.time - t))) for t in mot.time]
-    per = {}
-    for j, n in enumerate(names):
-        if not rot[j] or n not in mot.names:
-            continue
-        o = mot.values[:, list(mot.names).index(n)]
-        o = o if mot.in_degrees else np.rad2deg(o)
-        per[n] = float(np.sqrt(np.mean((o - vals[rows, j]) ** 2)))
-    allv = np.sqrt(np.mean(np.square(list(per.values()))))
-    return dict(rms_deg=float(allv), max_coordinate_rms_deg=float(max(per.values())), per_coordinate_deg=per,
-                frames=len(rows))
+    cols = [list(mot.names).index(n) for n in names]
+    q = mot.values[:, cols]
+    if mot.in_degrees:
+        q = np.where([imp.coordinate(n).rotational for n in names], np.radians(q), q)
+    rms, per = _rms_per_coordinate(names, q, Q[rows], scored)
+    res["setup"] = dict(rms_deg=rms, per_coordinate_deg=per, frames=len(rows))
+    res["frames"] = int(X.shape[0])
+    return res
 
 
 def table(sf, osr: dict) -> list[dict]:
@@ -284,9 +331,14 @@ def main(argv=None) -> dict:
               f"{r['opensim_measured']:11.4f} {os_s:>16}")
     print(f"marker RMS on the walk ({IK_RANGE[0]}-{IK_RANGE[1]} s, {len(u_rms['markers'])} markers): "
           f"ours {u_rms['rms_mm']:.2f} mm, OpenSim {o_rms['rms_mm']:.2f} mm")
-    print(f"OpenSim IK on our exported scaled model vs our joint angles: RMS {ik_ours['rms_deg']:.3f} deg over "
-          f"{len(ik_ours['per_coordinate_deg'])} rotational coordinates (worst coordinate "
-          f"{ik_ours['max_coordinate_rms_deg']:.3f} deg)")
+    for key, what in (("used", "unit weights, the samples our smoother used"),
+                      ("all_samples", "unit weights, every sample"),
+                      ("setup", "the IK setup file: its weights and coordinate tasks")):
+        r = ik_ours[key]
+        worst = ", ".join(f"{n} {v:.2f}" for n, v in list(r["per_coordinate_deg"].items())[:3])
+        print(f"OpenSim IK on our exported scaled model ({what}) vs our joint angles: RMS {r['rms_deg']:.3f} deg "
+              f"over {len(r['per_coordinate_deg'])} rotational coordinates (worst: {worst})")
+    print(f"  fed our own predicted markers: largest difference {ik_ours['own_predicted_max_deg']:.2g} deg")
     out = dict(opensim=dict(version=osr["version"], factors=osr["factors"], measured=osr["measured"], rms=o_rms,
                             seconds_scale=osr["seconds_scale"], seconds_ik=osr["seconds_ik"]),
                ours=dict(factors={g: sf.factors[g].tolist() for g in sf.factors},

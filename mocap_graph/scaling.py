@@ -18,7 +18,9 @@ template's offsets, known) and whose markers are ``m = s ⊙ m0 + δ``:
   entries that one coupling cannot hold. It is split into ``s c + s_fixed (f(θ) - c)`` with
   ``c = f`` at the default pose: the first part a new coupled slide of ``s``, the second the
   template's coupling times a fixed ``s_fixed`` (1 at first). :func:`fit_scaled` refits with
-  ``s_fixed`` at the estimate (``passes=2``), after which the model is OpenSim's scaled one;
+  ``s_fixed`` at the estimate (``passes=2``), after which the model differs from OpenSim's
+  ``s f(θ)`` by ``(s - s_fixed)(f(θ) - c)`` (1.7e-5 m on subject 01's shank);
+  :func:`export_scaled_osim` writes the fitted model itself, not ``s f(θ)``;
 - **markers** keep their own entries ``m`` (the marker segments of the import) and the prior
   carries the scaling: ``m = A s + δ`` with ``A`` the template offsets ``m0`` in the columns
   of their body's factors and ``δ ~ N(0, marker_std² I)`` is linear in ``(s, δ)``, so
@@ -448,6 +450,40 @@ def fit_scaled(scaled: ScaledModel, trials: Any, *, static: Any = None, passes: 
     return ScaleFit(sm, res, f, se, passes)
 
 
+def _affine_function(fn: ET.Element, r: float, b: float, where: str) -> None:
+    """Rewrite the OpenSim function element ``fn`` in place as ``r fn(q) + b`` (the function
+    kinds :func:`~mocap_graph.io.import_osim` reads; each is affine in its values: a spline's
+    ``y``, a polynomial's coefficients, a multiplier's inner function)."""
+    def put(tag: str, vals: np.ndarray) -> None:
+        el = fn.find(tag)
+        assert el is not None
+        el.text = " ".join(repr(float(v)) for v in vals)
+
+    def get(tag: str) -> np.ndarray:
+        return np.array([float(v) for v in (fn.findtext(tag) or "").split()], float)
+
+    if fn.tag == "Constant":
+        put("value", r * get("value") + b)
+    elif fn.tag == "LinearFunction":
+        put("coefficients", r * get("coefficients") + np.array([0.0, b]))
+    elif fn.tag == "PolynomialFunction":  # coefficients highest power first
+        c = r * get("coefficients")
+        c[-1] += b
+        put("coefficients", c)
+    elif fn.tag in ("SimmSpline", "NaturalCubicSpline", "GCVSpline", "PiecewiseLinearFunction"):
+        put("y", r * get("y") + b)
+    elif fn.tag == "MultiplierFunction":  # m g(q): r m g + b = m (r g + b / m)
+        m = float(fn.findtext("scale") or 1.0)
+        inner = fn.find("function")
+        if inner is None or not len(inner) or m == 0.0:
+            raise ModelError(f"{where}: MultiplierFunction without an inner function or with scale 0")
+        _affine_function(list(inner)[0], r, b / m, where)
+    else:
+        raise ModelError(f"{where}: cannot write a scaled {fn.tag}; expected Constant, LinearFunction, "
+                         "PolynomialFunction, SimmSpline, NaturalCubicSpline, GCVSpline, "
+                         "PiecewiseLinearFunction or MultiplierFunction")
+
+
 def export_scaled_osim(fitted: ScaleFit, path: str | Path, *, template: str | Path | None = None,
                        marker_set: str | Path | None = None) -> Path:
     """Write the scaled model as an ``.osim`` (docs/scaling.md, 'Writing the scaled model').
@@ -455,8 +491,12 @@ def export_scaled_osim(fitted: ScaleFit, path: str | Path, *, template: str | Pa
     :func:`~mocap_graph.io.export_osim` writes the template with the scaled joint frames
     (``PhysicalOffsetFrame`` translations ``s ⊙ t0``) and the estimated markers; then every
     non-constant translation function of a joint whose parent body is scaled (gait2354's knee
-    splines) is wrapped in a ``MultiplierFunction`` of the parent body's factor (its axis · s
-    for per-axis factors), as OpenSim's Scale tool writes it. Geometry, masses and inertias
+    splines) is wrapped in a ``MultiplierFunction`` of the parent body's factor ``k`` (its
+    axis · s for per-axis factors), as OpenSim's Scale tool writes it, around the function our
+    last pass fitted: ``k c + k_fix (f(q) - c)`` (``k_fix`` the previous pass's factor, ``c = f``
+    at the coordinate's default) is ``k f'(q)`` with ``f' = r f + (1 - r) c``, ``r = k_fix / k``
+    (the spline's values, a polynomial's coefficients: every supported function is affine in
+    them), so OpenSim's markers on the file are ours exactly. Geometry, masses and inertias
     are not scaled (the kinematics does not use them). ``template``: the template ``.osim``
     (default: the import's source); ``marker_set``: as for ``export_osim``. Returns ``path``.
     """
@@ -464,10 +504,12 @@ def export_scaled_osim(fitted: ScaleFit, path: str | Path, *, template: str | Pa
 
     from .io import export_osim
     from .io._atomic import atomic_write
+    from .io.opensim import _axis_function, _Src
 
     sm = fitted.scaled
     x = fitted.state()
     group_of = {b: g for g, bs in sm.groups.items() for b in bs}
+    src = _Src(Path(template if template is not None else sm.template.source), {})
     with tempfile.TemporaryDirectory() as tmp:
         t_path = Path(tmp) / "scaled.osim"
         export_osim(sm.template, template if template is not None else sm.template.source, t_path,
@@ -488,14 +530,24 @@ def export_scaled_osim(fitted: ScaleFit, path: str | Path, *, template: str | Pa
         if g is None:
             continue
         s = np.resize(np.asarray(x[list(sm.scale_index[g])], float), 3)
+        s_fix = np.resize(np.asarray(sm.coupled_scale.get(g, 1.0), float), 3)
         for ta in j.iterfind(".//SpatialTransform/TransformAxis"):
             if not str(ta.get("name", "")).startswith("translation"):
                 continue
             fn = next((c for c in ta if isinstance(c.tag, str) and c.get("name") == "function"), None)
-            if fn is None or fn.tag == "Constant" or not (ta.findtext("coordinates") or "").strip():
+            cname = (ta.findtext("coordinates") or "").split()
+            if fn is None or fn.tag == "Constant" or not cname:
                 continue
             axis = np.array([float(v) for v in (ta.findtext("axis") or "0 0 0").split()])
             k = float(axis @ s) if sm.per_axis else float(s[0])
+            k_fix = float(axis @ s_fix) if sm.per_axis else float(s_fix[0])
+            if k_fix != k:
+                # our model's translation is k c + k_fix (f(q) - c), c = f at the default: written
+                # as k f'(q) with f' = r f + (1 - r) c, r = k_fix / k (exact: every supported
+                # function is affine in its values)
+                where = f"{src.name}: joint {j.get('name')!r} {ta.get('name')}"
+                c = _axis_function(ta, where, src)(sm.template.coordinate(cname[0]).default)
+                _affine_function(fn, k_fix / k, (1.0 - k_fix / k) * c, where)
             i = list(ta).index(fn)
             ta.remove(fn)
             if fn.tag == "MultiplierFunction":

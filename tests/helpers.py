@@ -83,3 +83,45 @@ def write_c3d(path, points, rate: float, labels, units: str | None = None) -> No
             "c['data']['points'] = pts\n"
             "c.write(path)\n")
     subprocess.run([sys.executable, "-c", code, f.name], check=True, timeout=120, capture_output=True)
+
+
+def opensim_ik(path, data, names, q0, weights=None, coordinate_tasks=None):
+    """OpenSim's InverseKinematicsSolver on model ``path``: marker weights ``weights`` (marker ->
+    weight; None: every marker weight 1), coordinate tasks ``coordinate_tasks`` (coordinate ->
+    (target value, weight); None: none), accuracy 1e-8, assembled at frame 1 from ``q0``, then
+    tracked; returns (T, n) coordinates ``names``. ``data``: MarkerData; a NaN sample is missing
+    (OpenSim leaves that marker out of that frame)."""
+    import opensim as osim
+
+    m = osim.Model(str(path))
+    s = m.initSystem()
+    cs = m.getCoordinateSet()
+    P = data.positions()
+    seen = [i for i in range(data.n_markers) if np.isfinite(P[:, i]).any()]
+    table = osim.TimeSeriesTableVec3()
+    table.setColumnLabels([data.labels[i] for i in seen])
+    for t in range(data.n_frames):
+        row = osim.RowVectorVec3(len(seen))
+        for j, i in enumerate(seen):
+            row[j] = osim.Vec3(*(P[t, i] if np.isfinite(P[t, i]).all() else [np.nan] * 3))
+        table.appendRow(float(data.time[t]), row)
+    table.addTableMetaDataString("Units", data.units)
+    mw = osim.SetMarkerWeights()
+    for n, w in (weights or {}).items():
+        mw.cloneAndAppend(osim.MarkerWeight(n, float(w)))
+    cref = osim.SimTKArrayCoordinateReference()
+    for n, (v, w) in (coordinate_tasks or {}).items():
+        cref.push_back(osim.CoordinateReference(n, osim.Constant(float(v))))
+        cref.back().setWeight(float(w))
+    ik = osim.InverseKinematicsSolver(m, osim.MarkersReference(table, mw), cref, float("inf"))
+    ik.setAccuracy(1e-8)
+    s.setTime(float(data.time[0]))
+    for n, v in zip(names, q0):
+        cs.get(n).setValue(s, float(v), False)
+    ik.assemble(s)
+    out = np.empty((data.n_frames, len(names)))
+    for t in range(data.n_frames):
+        s.setTime(float(data.time[t]))
+        ik.track(s)
+        out[t] = [cs.get(n).getValue(s) for n in names]
+    return out

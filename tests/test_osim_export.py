@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from helpers import opensim_ik
 from mocap_graph.errors import ModelError, OptionError
 from mocap_graph.io import import_osim
 from mocap_graph.io.osim_export import export_model_file, export_osim
@@ -356,35 +357,7 @@ def gait_fits(data_dir):
     return get
 
 
-def _opensim_ik(path, data, names, q0):
-    """OpenSim's InverseKinematicsSolver on model ``path``: every marker weight 1, accuracy
-    1e-8, assembled at frame 1 from ``q0``, then tracked; returns (T, n) coordinates ``names``."""
-    m = osim.Model(str(path))
-    s = m.initSystem()
-    cs = m.getCoordinateSet()
-    P = data.positions()
-    seen = [i for i in range(data.n_markers) if np.isfinite(P[:, i]).any()]
-    table = osim.TimeSeriesTableVec3()
-    table.setColumnLabels([data.labels[i] for i in seen])
-    for t in range(data.n_frames):
-        row = osim.RowVectorVec3(len(seen))
-        for j, i in enumerate(seen):
-            row[j] = osim.Vec3(*(P[t, i] if np.isfinite(P[t, i]).all() else [np.nan] * 3))
-        table.appendRow(float(data.time[t]), row)
-    table.addTableMetaDataString("Units", data.units)
-    ik = osim.InverseKinematicsSolver(m, osim.MarkersReference(table, osim.SetMarkerWeights()),
-                                      osim.SimTKArrayCoordinateReference(), float("inf"))
-    ik.setAccuracy(1e-8)
-    s.setTime(float(data.time[0]))
-    for n, v in zip(names, q0):
-        cs.get(n).setValue(s, float(v), False)
-    ik.assemble(s)
-    out = np.empty((data.n_frames, len(names)))
-    for t in range(data.n_frames):
-        s.setTime(float(data.time[t]))
-        ik.track(s)
-        out[t] = [cs.get(n).getValue(s) for n in names]
-    return out
+_opensim_ik = opensim_ik  # tests/helpers.py: unit marker weights, no coordinate tasks, accuracy 1e-8
 
 
 def _freeze_inexact_axes(src, dst, imp, exact_everywhere):

@@ -224,9 +224,9 @@ def test_walk_marker_rms_at_most_opensims(opensim_run, real_fit):
 def test_exported_scaled_model_is_ours(opensim_run, real_fit, tmp_path):
     """The written .osim (scaled frames, knee splines times the femur's factor, estimated
     markers) loads in OpenSim, and imported back its markers are ours at the walk's estimated
-    states: 1e-9 m above the knee; below it within 1e-4 m (our last pass scales the knee
-    splines' variable part by the previous pass's femur factor, the file by the final one:
-    docs/scaling.md, measured 1.7e-5 m)."""
+    states within 1e-9 m, below the knee too: the file's knee functions are the ones our last
+    pass fitted (its variable part times the previous pass's femur factor, docs/scaling.md),
+    not OpenSim's ``s f(q)``, which differs from ours by up to 1.7e-5 m on the shank."""
     import opensim as osim
 
     from mocap_graph.io import import_osim
@@ -251,8 +251,8 @@ def test_exported_scaled_model_is_ours(opensim_run, real_fit, tmp_path):
     order = [list(back.marker_names).index(mk) for mk in sf.scaled.imp.marker_names]
     err = np.abs(P - Pb[:, order]).max(axis=(0, 2))
     below = np.array([sf.scaled.marker_body[mk] in ("shank", "foot") for mk in sf.scaled.imp.marker_names])
-    assert err[~below].max() < 1e-9
-    assert err[below].max() < 1e-4
+    assert below.sum() >= 10
+    assert err.max() < 1e-9, (err[~below].max(), err[below].max())
     # the multipliers matter: export_osim alone (frames and markers, knee splines unscaled)
     # puts the shank's markers centimetres off
     from mocap_graph.io import export_osim
@@ -263,6 +263,95 @@ def test_exported_scaled_model_is_ours(opensim_run, real_fit, tmp_path):
     Pp = forward_kinematics(plain.model, plain.coordinates_to_state(names, q)).p_world_segment[:, marker_segments(plain.model)]
     err_p = np.abs(P - Pp[:, [list(plain.marker_names).index(mk) for mk in sf.scaled.imp.marker_names]]).max(axis=(0, 2))
     assert err_p[below].max() > 0.01
+
+
+@pytest.mark.parametrize("xml", [
+    '<Constant name="function"><value>0.3</value></Constant>',
+    '<LinearFunction name="function"><coefficients>-0.2 0.05</coefficients></LinearFunction>',
+    '<PolynomialFunction name="function"><coefficients>0.01 -0.02 0.3 -0.4</coefficients></PolynomialFunction>',
+    '<SimmSpline name="function"><x>-2 -1 -0.5 0 0.2</x><y>-0.42 -0.40 -0.397 -0.396 -0.395</y></SimmSpline>',
+    '<PiecewiseLinearFunction name="function"><x>-1 0 1</x><y>0.1 -0.2 0.4</y></PiecewiseLinearFunction>',
+    '<MultiplierFunction name="function"><function><SimmSpline><x>-1 0 0.5 1</x><y>0.1 0 0.02 0.3</y>'
+    '</SimmSpline></function><scale>1.3</scale></MultiplierFunction>',
+])
+def test_affine_rewrite_of_every_function_kind(tmp_path, xml):
+    """``_affine_function`` (how the export writes the fitted knee, ``r f + b``) on every
+    function kind the importer reads: the importer's reading of the rewritten element is
+    ``r f(q) + b`` of the original at points inside and beyond its table."""
+    import xml.etree.ElementTree as ET
+
+    from mocap_graph.io.opensim import _parse_function, _Src
+    from mocap_graph.scaling import _affine_function
+
+    src = _Src(tmp_path / "f.osim", {})
+    el = ET.fromstring(xml)
+    f = _parse_function(el, "test", src)
+    r, b = 0.9985, 2e-3
+    _affine_function(el, r, b, "test")
+    g = _parse_function(el, "test", src)
+    q = np.linspace(-2.5, 1.5, 41)
+    err = max(abs(g(v) - (r * f(v) + b)) for v in q)
+    assert err < 1e-14, err
+    assert max(abs(g(v) - f(v)) for v in q) > 1e-4  # it did change
+
+
+def test_affine_rewrite_refuses_unknown_functions():
+    import xml.etree.ElementTree as ET
+
+    from mocap_graph.scaling import _affine_function
+
+    with pytest.raises(ModelError, match="knee_r.*Sine"):
+        _affine_function(ET.fromstring('<Sine name="function"/>'), 0.99, 0.001, "joint 'knee_r'")
+
+
+def test_opensim_ik_on_exported_scaled_model_reproduces_our_angles(opensim_run, real_fit, tmp_path):
+    """Issue 11's acceptance for the scaled model: OpenSim IK on the exported .osim reproduces
+    our walk angles within 0.5 deg RMS over the rotational coordinates (mtp and locked ones
+    excluded). The IK is the calibrated export's (tests/helpers.py ``opensim_ik``: every marker
+    weight 1 as in our noise model, no coordinate tasks, accuracy 1e-8), fed the walk's marker
+    samples our smoother used (the ones it set aside as outliers are missing). Measured 0.31 deg
+    (worst subtalar_angle_r 0.74, ankle_angle_r 0.67): what is left is our motion prior, which
+    a per-frame fit does not have (docs/scaling.md). Fed our own predicted markers, OpenSim IK
+    returns our coordinates within 1e-3 deg (measured 4e-5): the models agree (with OpenSim's
+    ``s f(q)`` knee instead of the fitted one it is 2.5e-3)."""
+    import dataclasses
+
+    from helpers import opensim_ik
+    from mocap_graph.scaling import export_scaled_osim
+
+    sf, _, _ = real_fit
+    imp = sf.scaled.imp
+    out = export_scaled_osim(sf, tmp_path / "scaled.osim")
+    ti = [i for i, t in enumerate(sf.result.trials) if not t.static][0]
+    tr = sf.result.trials[ti]
+    X = sf.scaled.model.apply_couplings(np.asarray(tr.estimate.X, float))
+    names, Q = imp.state_to_coordinates(X)
+    free = [j for j, n in enumerate(names) if not imp.coordinate(n).locked]
+    names, Q = [names[j] for j in free], Q[:, free]
+    scored = [j for j, n in enumerate(names) if imp.coordinate(n).rotational and "mtp" not in n]
+    assert len(scored) >= 18
+    # the samples our smoother used: its outliers missing
+    out_mask = np.asarray(sf.result.outliers[ti], bool)
+    assert out_mask.any()  # (the comparison would be the same without this step otherwise)
+    labels = list(tr.data.labels)
+    P = tr.data.positions().copy()
+    for k, mk in enumerate(imp.marker_names):
+        P[out_mask[:, k], labels.index(mk)] = np.nan
+    used = dataclasses.replace(tr.data, Y=P.reshape(tr.data.n_frames, -1))
+    q_ik = opensim_ik(out, used, names, Q[0])
+    d = np.degrees(q_ik[:, scored] - Q[:, scored])
+    rms = float(np.sqrt(np.mean(d ** 2)))
+    assert rms < 0.5, (rms, dict(zip([names[j] for j in scored], np.sqrt(np.mean(d ** 2, axis=0)).round(2))))
+    # our own predicted markers (every second frame): OpenSim IK returns our coordinates
+    L = {"m": 1.0, "cm": 100.0, "mm": 1000.0}[imp.length_unit]
+    rows = np.arange(0, X.shape[0], 2)
+    ms = marker_segments(sf.scaled.model)
+    Pp = np.full((rows.size, tr.data.n_markers, 3), np.nan)
+    cols = [labels.index(mk) for mk in imp.marker_names]
+    Pp[:, cols] = forward_kinematics(sf.scaled.model, X[rows]).p_world_segment[:, ms] / L
+    pred = dataclasses.replace(tr.data, Y=Pp.reshape(rows.size, -1), time=tr.data.time[rows], units="m")
+    q_own = opensim_ik(out, pred, names, Q[0])
+    assert np.degrees(np.abs(q_own[:, scored] - Q[rows][:, scored])).max() < 1e-3
 
 
 def test_fit_scale_option_is_fit_scaled(data_dir, real_fit):
