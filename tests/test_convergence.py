@@ -1,12 +1,16 @@
-"""The smoother's stopping rule on the synthetic five-finger hand (issue 9, "Converge").
+"""The smoother's stopping rule and line search on the synthetic five-finger hand (issue 9,
+"Converge").
 
-What these tests hold (docs/method.md, 'Convergence'): a reported convergence is real — when the
-smoother stops on ``rel_tol``, the full Gauss-Newton step from its answer changes the objective by
-at most ``rel_tol`` of it, and the answer is the optimum of a long plain run; a descent that has
-not converged says so (``stop_reason``, ``converged``, a warning). They do not hold that every
-trial converges within the cap: at ratio 1 the 200-frame hand still reaches the cap, and on
-seed 1 (ratio 50) the smoother stops on ``rel_tol`` 2.8e-3 above a long plain run's objective
-(measured; docs/method.md, 'Convergence'), so the optimum test holds for seed 0 only.
+What these tests hold (docs/method.md, 'Convergence'): the model decrease the stopping rule uses
+is the Gauss-Newton model's (``-½ gᵀδ``, against the gradient of the whole linear system); a
+reported convergence is real — when the smoother stops on ``rel_tol``, the full Gauss-Newton
+step from its answer changes the objective by at most ``rel_tol`` of it, and the answer is the
+optimum of a long plain (monotone) run; the nonmonotone line search returns the lowest iterate; a
+descent that has not converged says so (``stop_reason``, ``converged``, a warning). They do not
+hold that every trial converges within the cap: at ratio 1 the 200-frame hand needs 225
+iterations (cap 50), and on seed 1 (ratio 50) the smoother stops on ``rel_tol`` at a flat
+stretch 2.8e-3 above a long plain run's objective (measured; docs/method.md, 'Convergence'), so
+the optimum test holds for seed 0 only.
 """
 
 from __future__ import annotations
@@ -17,8 +21,9 @@ import numpy as np
 import pytest
 
 import mocap_graph as mg
-from mocap_graph.errors import MocapGraphWarning
+from mocap_graph.errors import MocapGraphWarning, OptionError
 from mocap_graph.graph import smoother as S
+from mocap_graph.graph.factors import W_KEY, GraphProblem
 
 FRAMES = 200
 
@@ -67,9 +72,10 @@ def test_same_optimum_as_a_long_plain_run(hand50):
     setup, sim, pr, res = hand50
     long = mg.smooth(setup.model, sim.Y, pr,
                      config=S.SmootherConfig(marginals=False, outliers=None, init=res.start,
-                                             max_iter=400, rel_tol=0.0, warn=False))
+                                             max_iter=400, rel_tol=0.0, warn=False, nonmonotone=1))
     assert res.info["n_outliers"] == 0  # clean data: the same problem as the plain run's
-    # measured: 4.9e-6 relative above the long run (237 iterations, gradient norm 3e-4)
+    # measured: 5.1e-6 relative above the long monotone run (287 iterations, gradient norm 5e-6)
+    # after 33 iterations (the monotone search with the decrease-only rule: 42)
     assert long.objective <= res.objective <= long.objective * (1 + 1e-5)
     assert long.gradient_norm < 1e-2 * res.gradient_norm + 1e-6
 
@@ -87,3 +93,41 @@ def test_no_false_convergence_at_ratio_one():
     else:
         assert not res.converged
         assert any("did not converge" in str(w.message) for w in caught)
+
+
+def test_model_decrease_is_the_gauss_newton_models():
+    # ½ (Σ‖d_k‖² + ‖R_w δW‖²) from the chunked elimination equals -½ gᵀδ with g = Jᵀe the
+    # gradient of the whole linear system (one GTSAM graph), and is positive away from the optimum
+    setup, sim, pr = mg.simulate_five_finger_hand(40, seed=3, ratio=50.0)
+    p = GraphProblem.create(setup.model, [sim.Y], pr)
+    Xp = [sim.X_true[:, p.p_idx] + 0.01]
+    w = sim.X_true[0, p.w_idx] + 0.5
+    dX, dw, chains, Rw = S.solve_linear(p, Xp, w, chunk=15)  # three chunks
+    g = p.linearize(Xp, w).gradientAtZero()
+    g_dot = sum(float(np.asarray(g.at(int(k))) @ dX[0][t]) for t, k in enumerate(p.frame_keys(0)))
+    g_dot += float(np.asarray(g.at(W_KEY)) @ dw)
+    pred = S.model_decrease(chains, Rw, dw)
+    assert pred > 0
+    assert np.isclose(pred, -0.5 * g_dot, rtol=1e-8)
+
+
+def test_nonmonotone_search_returns_the_lowest_iterate():
+    setup, sim, pr = mg.simulate_five_finger_hand(60, seed=2, ratio=50.0)
+    res = mg.smooth(setup.model, sim.Y, pr,
+                    config=S.SmootherConfig(marginals=False, outliers=None, init="filter", max_iter=15,
+                                            rel_tol=0.0, warn=False))
+    assert len(res.history) >= 2
+    assert res.objective <= min(h.objective for h in res.history) + 1e-9 * abs(res.objective)
+    assert res.objective < res.info["start_objectives"]["filter"]
+
+
+@pytest.mark.parametrize("bad", [0, -1, 2.5, float("nan"), True])
+def test_nonmonotone_option_checked(bad):
+    with pytest.raises(OptionError, match="nonmonotone"):
+        S.SmootherConfig(nonmonotone=bad)
+
+
+def test_integer_options_reject_nan():
+    # a NaN integer option was a bare ValueError from int(nan)
+    with pytest.raises(OptionError, match="max_iter"):
+        S.SmootherConfig(max_iter=float("nan"))

@@ -3,8 +3,9 @@ marginal covariances of every frame and of the constants.
 
 Solve: Gauss-Newton on the factor graph of :mod:`.factors` — linearise in bulk, eliminate with
 GTSAM (frames in time order, constants last), back-substitute, then a backtracking line search on
-the true objective ``F`` (halving until ``F`` decreases). Stops when the relative decrease of
-``F`` is below ``rel_tol`` or after ``max_iter`` iterations. GTSAM's own nonlinear optimizers
+the true objective ``F`` (halving until ``F`` is below the largest of the last few accepted
+values: a nonmonotone search). Stops when the decrease the Gauss-Newton model predicts for its
+full step is below ``rel_tol`` of ``F``, or after ``max_iter`` iterations. GTSAM's own nonlinear optimizers
 would copy all values on every Python callback (about 30x slower here; docs/method.md, 'Factor graph').
 
 Initialisation (``init``, :class:`SmootherConfig`): ``"auto"`` (default) evaluates the true
@@ -54,6 +55,7 @@ __all__ = [
     "SmootherConfig",
     "SmootherResult",
     "marginals",
+    "model_decrease",
     "smooth",
     "smooth_trials",
     "solve_linear",
@@ -126,11 +128,11 @@ def _check_number(name: str, value, *, low=None, high=None, open_low: bool = Fal
                   open_high: bool = False, integer: bool = False) -> None:
     """OptionError naming the option unless ``value`` is a finite number in the range."""
     ok = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
+    ok = ok and bool(np.isfinite(float(value)))
     if ok and integer:
         ok = float(value) == int(value)
     if ok:
         v = float(value)
-        ok = np.isfinite(v)
         if ok and low is not None:
             ok = v > low if open_low else v >= low
         if ok and high is not None:
@@ -152,11 +154,14 @@ class SmootherConfig:
     """Options of the batch smoother.
 
     ``max_iter`` (50): Gauss-Newton iterations at most per solve; ``rel_tol`` (1e-6): stop when
-    ``(F_old - F_new) <= rel_tol * max(1, F_new)`` and the full Gauss-Newton step changes ``F``
-    by no more than that either (after a step the line search had to cut, a small decrease is
-    no sign of convergence: docs/method.md, 'Convergence') (GTSAM's own optimizers default to 1e-5; on the
+    the decrease the Gauss-Newton model predicts for its full step, ``½ gᵀ (JᵀJ)⁻¹ g``
+    (:func:`model_decrease`), is at most ``rel_tol * max(1, |F|)`` and the full step changes
+    ``F`` by no more than that (a small decrease of ``F`` in one iteration is no sign of
+    convergence: docs/method.md, 'Convergence') (GTSAM's own optimizers default to 1e-5; on the
     hand recording the iterations past 1e-6 move states by ~0.01 mm, 1% of their standard
-    error); ``max_halvings`` (30) line-search halvings.
+    error); ``max_halvings`` (30) line-search halvings; ``nonmonotone`` (5): a step is accepted
+    when ``F`` is at most the largest of the last ``nonmonotone`` accepted objectives (1: the
+    plain monotone line search); the answer is the lowest iterate.
 
     ``init`` (``"auto"``): where the iterations start. ``"auto"`` evaluates the true objective
     ``F`` at every start of :data:`STARTS` — the Gauss-Newton filter's own trajectory
@@ -196,6 +201,7 @@ class SmootherConfig:
     callback: object = None
     rotations: str = "manifold"
     acceleration: bool = False
+    nonmonotone: int = 5
 
     def __post_init__(self) -> None:
         from ..kinematics import check_rotations
@@ -206,6 +212,7 @@ class SmootherConfig:
         _check_number("SmootherConfig.max_iter", self.max_iter, low=0, integer=True)
         _check_number("SmootherConfig.rel_tol", self.rel_tol, low=0.0)
         _check_number("SmootherConfig.max_halvings", self.max_halvings, low=0, integer=True)
+        _check_number("SmootherConfig.nonmonotone", self.nonmonotone, low=1, integer=True)
         _check_number("SmootherConfig.divergence_chi2", self.divergence_chi2, low=0.0, open_low=True)
         if self.outliers is not None and not isinstance(self.outliers, OutlierRejection):
             raise OptionError(f"outliers must be an OutlierRejection or None, got {self.outliers!r}")
@@ -789,7 +796,7 @@ def _unwrap(problem: GraphProblem, Xp_list: list[np.ndarray]) -> tuple[list[np.n
 
 
 # ------------------------------------------------------------------ the solve
-STOP_REL_TOL = "relative decrease below rel_tol"
+STOP_REL_TOL = "Gauss-Newton model decrease below rel_tol"
 STOP_NO_DESCENT = "no descent along the Gauss-Newton direction (a local minimum)"
 STOP_MAX_ITER = "iteration cap"
 
@@ -1069,14 +1076,36 @@ def _same(a: list[np.ndarray], b: list[np.ndarray]) -> bool:
     return all(np.array_equal(x, y) for x, y in zip(a, b))
 
 
+def model_decrease(chains: list[ConditionalChain | None], Rw: np.ndarray, dw: np.ndarray) -> float:
+    """The decrease of ``F`` that the Gauss-Newton model predicts for its full step,
+    ``½ gᵀ (JᵀJ)⁻¹ g = ½ (Σ_k ‖d_k‖² + ‖R_w δW‖²)``, from the conditionals of :func:`solve_linear`
+    (elimination is an orthogonal transformation of the whitened system: the right-hand sides
+    ``d`` of the conditionals carry exactly the part of the residual the step can remove).
+    Zero at a stationary point; free, since the conditionals exist anyway."""
+    d2 = sum(float(np.sum(ch.d**2)) for ch in chains if ch is not None)
+    if dw.size:
+        d2 += float(np.sum((Rw @ dw) ** 2))
+    return 0.5 * d2
+
+
 def _gauss_newton(problem: GraphProblem, cfg: SmootherConfig, Xp, w):
-    """Gauss-Newton with backtracking on ``F``; returns (Xp, w, F, history, stop reason)."""
+    """Gauss-Newton with a (non)monotone backtracking line search on ``F``; returns (Xp, w, F,
+    history, stop reason) of the lowest iterate.
+
+    A step ``s δ`` (s = 1, ½, ¼, …) is accepted when ``F`` is at most the largest of the last
+    ``cfg.nonmonotone`` accepted objectives (1: the plain monotone search; Grippo, Lampariello
+    and Lucidi 1986). Converged when the model decrease of the full step
+    (:func:`model_decrease`) is at most ``rel_tol · max(1, |F|)`` and the full step changes
+    ``F`` by no more than that (docs/method.md, 'Convergence')."""
     t1 = time.perf_counter()
     F = problem.objective(Xp, w)
+    best_F, best_X, best_w = F, Xp, w
+    recent = [F]
     history: list[IterationRecord] = []
     stop = STOP_REL_TOL if cfg.max_iter == 0 else STOP_MAX_ITER
     for it in range(1, cfg.max_iter + 1):
-        dX, dw, _, _ = solve_linear(problem, Xp, w)
+        dX, dw, chains, Rw = solve_linear(problem, Xp, w)
+        pred = model_decrease(chains, Rw, dw)
         acc = geodesic_acceleration(problem, Xp, w, dX, dw) if cfg.acceleration else None
         if acc is not None:
             aX, aw = acc
@@ -1084,6 +1113,7 @@ def _gauss_newton(problem: GraphProblem, cfg: SmootherConfig, Xp, w):
             size_a = np.sqrt(sum(float(np.sum(a**2)) for a in aX) + float(aw @ aw))
             if not 2.0 * size_a <= ACCEL_ALPHA * size_d:
                 acc = None
+        ref = max(recent[-int(cfg.nonmonotone):])
         s = 1.0
         accepted = False
         F_full = float("inf")
@@ -1097,31 +1127,34 @@ def _gauss_newton(problem: GraphProblem, cfg: SmootherConfig, Xp, w):
                 Fn = problem.objective(Xn, wn)
             if s == 1.0 and np.isfinite(Fn):
                 F_full = Fn
-            if Fn <= F:
+            if Fn <= ref:
                 accepted = True
                 break
             s *= 0.5
+        tol = cfg.rel_tol * max(1.0, abs(best_F))
         if not accepted:
-            stop = STOP_NO_DESCENT
+            stop = STOP_REL_TOL if pred <= tol else STOP_NO_DESCENT
             break
         change = max([float(np.abs(d).max()) if d.size else 0.0 for d in dX] + [float(np.abs(dw).max()) if dw.size else 0.0]) * s
-        dec = F - Fn
+        F_old = F
         Xp, w, F = Xn, wn, Fn
+        recent.append(F)
+        if F < best_F:
+            best_F, best_X, best_w = F, Xp, w
         rec = IterationRecord(it, F, s, change, time.perf_counter() - t1)
         history.append(rec)
         if cfg.verbose:
-            print(f"  smoother iteration {it:3d}: objective {F:.10g}  step {s:.3g}  max change {change:.3g}  "
-                  f"{rec.seconds:.2f} s", file=sys.stderr)
+            print(f"  smoother iteration {it:3d}: objective {F:.10g}  step {s:.3g}  model decrease {pred:.3g}  "
+                  f"max change {change:.3g}  {rec.seconds:.2f} s", file=sys.stderr)
         if callable(cfg.callback):
             cfg.callback(rec)
-        tol = cfg.rel_tol * max(1.0, abs(F))
-        # converged only when the full Gauss-Newton step is irrelevant too: after a cut step
-        # (the full one raised F by more than tol) a small decrease says nothing about the
-        # distance to the optimum (the crawl of docs/method.md, 'Convergence')
-        if dec <= tol and F_full - (F + dec) <= tol:
+        # converged only when the model's full step gains nothing and does not hurt either:
+        # a small decrease of F after a cut step, or in a stretch where the iterations slow
+        # down, says nothing about the distance to the optimum (docs/method.md, 'Convergence')
+        if pred <= tol and abs(F_full - F_old) <= tol:
             stop = STOP_REL_TOL
             break
-    return Xp, w, F, history, stop
+    return best_X, best_w, best_F, history, stop
 
 
 def _gradient_norm(problem: GraphProblem, Xp_list: list[np.ndarray], w: np.ndarray, chunk: int = CHUNK) -> float:
