@@ -484,6 +484,87 @@ def _affine_function(fn: ET.Element, r: float, b: float, where: str) -> None:
                          "PiecewiseLinearFunction or MultiplierFunction")
 
 
+# OpenSim's test for equal factors (SimTK's numerical equality): |a - b| <= eps^(7/8) max(|a|, |b|, 1)
+_EQUAL_TOL = float(np.finfo(float).eps) ** 0.875
+
+
+def _numerically_equal(a: float, b: float) -> bool:
+    return abs(a - b) <= _EQUAL_TOL * max(abs(a), abs(b), 1.0)
+
+
+def _scaled_inertia(inertia: Any, s: Any, mass: float) -> np.ndarray:
+    """A body's inertia (6,) ``[Ixx Iyy Izz Ixy Ixz Iyz]`` (about its mass centre, body axes)
+    scaled by the factors ``s`` (3,) with the mass scaled by the volume ratio, as OpenSim's
+    Scale tool does with ``preserve_mass_distribution`` false and no subject mass (measured on
+    OpenSim 4.6, docs/scaling.md, 'Writing the scaled model'). ``mass``: the template's mass.
+
+    With ``V = |s_x s_y s_z|`` (the scaled mass is ``V m``):
+
+    - ``V m <= eps``: ``I' = 0``;
+    - equal factors (``|s_i - s_j| <= eps^(7/8) max(|s_i|, |s_j|, 1)``): ``I' = V s² I``;
+    - otherwise the body is taken for a solid cylinder ``I_aa = m r²/2``,
+      ``I_oo = m (L²/12 + r²/4)``, its axis ``a`` the smallest diagonal entry (the first on a
+      tie), ``o`` the first other axis, ``b, c`` the two axes other than ``a``; the length
+      scales by ``s_a`` and ``r²`` by ``s_b s_c``:
+      ``I'_aa = V s_b s_c I_aa``, ``I'_bb = I'_cc = V (s_a² (I_oo - I_aa/2) + s_b s_c I_aa/2)``
+      (the template's ``I_bb``/``I_cc`` difference is lost, as in OpenSim); each product
+      ``I'_ij = V s_i s_j I_ij`` (i ≠ j).
+    """
+    inertia = np.asarray(inertia, float)
+    s = np.asarray(s, float)
+    V = abs(float(s[0] * s[1] * s[2]))
+    if V * float(mass) <= np.finfo(float).eps:
+        return np.zeros(6)
+    if _numerically_equal(s[0], s[1]) and _numerically_equal(s[1], s[2]):
+        return V * float(s[0]) ** 2 * inertia
+    out = np.empty(6)
+    d = inertia[:3]
+    a = int(np.argmin(d))  # argmin: the first on a tie
+    b, c = [i for i in range(3) if i != a]
+    o = b
+    out[a] = V * s[b] * s[c] * d[a]
+    out[b] = out[c] = V * (s[a] ** 2 * (d[o] - 0.5 * d[a]) + 0.5 * s[b] * s[c] * d[a])
+    for k, (i, j) in enumerate(((0, 1), (0, 2), (1, 2))):
+        out[3 + k] = V * s[i] * s[j] * inertia[3 + k]
+    return out
+
+
+def _scale_body(body: ET.Element, s: np.ndarray, where: str) -> None:
+    """Scale a ``<Body>`` element in place by ``s`` (3,) as OpenSim's Scale tool does
+    (:func:`export_scaled_osim`): geometry ``scale_factors`` and ``mass_center`` times ``s``,
+    mass times ``|s_x s_y s_z|``, inertia by :func:`_scaled_inertia`."""
+    def vec(el: ET.Element, n: int, tag: str) -> np.ndarray:
+        v = np.array([float(t) for t in (el.text or "").split()], float)
+        if v.size != n:
+            raise ModelError(f"{where}: <{tag}> has {v.size} values, expected {n}")
+        return v
+
+    def put(el: ET.Element, v: Any) -> None:
+        el.text = " ".join(repr(float(t)) for t in np.atleast_1d(v))
+
+    if not (np.all(np.isfinite(s)) and np.all(s > 0)):
+        raise ModelError(f"{where}: scale factors must be positive to scale the body, got {s.tolist()}")
+    geoms = body.find("attached_geometry")
+    for gm in (list(geoms) if geoms is not None else []):
+        if not isinstance(gm.tag, str):
+            continue
+        sf = gm.find("scale_factors")
+        if sf is None:  # OpenSim's default is 1 1 1
+            sf = ET.SubElement(gm, "scale_factors")
+            sf.text = "1 1 1"
+        put(sf, vec(sf, 3, f"{gm.tag} {gm.get('name')!r} scale_factors") * s)
+    mc = body.find("mass_center")
+    if mc is not None:
+        put(mc, vec(mc, 3, "mass_center") * s)
+    m_el, i_el = body.find("mass"), body.find("inertia")
+    if m_el is None or i_el is None:
+        raise ModelError(f"{where}: the body has no <mass> or no <inertia> (an OpenSim 4 body has both); "
+                         "cannot scale its mass")
+    m = float(vec(m_el, 1, "mass")[0])
+    put(i_el, _scaled_inertia(vec(i_el, 6, "inertia"), s, m))
+    put(m_el, abs(float(s[0] * s[1] * s[2])) * m)
+
+
 def export_scaled_osim(fitted: ScaleFit, path: str | Path, *, template: str | Path | None = None,
                        marker_set: str | Path | None = None) -> Path:
     """Write the scaled model as an ``.osim`` (docs/scaling.md, 'Writing the scaled model').
@@ -496,8 +577,16 @@ def export_scaled_osim(fitted: ScaleFit, path: str | Path, *, template: str | Pa
     last pass fitted: ``k c + k_fix (f(q) - c)`` (``k_fix`` the previous pass's factor, ``c = f``
     at the coordinate's default) is ``k f'(q)`` with ``f' = r f + (1 - r) c``, ``r = k_fix / k``
     (the spline's values, a polynomial's coefficients: every supported function is affine in
-    them), so OpenSim's markers on the file are ours exactly. Geometry, masses and inertias
-    are not scaled (the kinematics does not use them). ``template``: the template ``.osim``
+    them), so OpenSim's markers on the file are ours exactly.
+
+    Every scaled body (factors ``s`` (3,): the group's factor three times, or its x, y, z) is
+    scaled as OpenSim's Scale tool scales it with ``preserve_mass_distribution`` false and no
+    subject mass (compared on every body in ``tests/test_scaling.py``): each attached
+    geometry's ``scale_factors`` ``g' = g ⊙ s`` (the body's ``FrameGeometry`` is not), the
+    mass centre ``c' = c ⊙ s``, the mass by the volume ratio ``m' = |s_x s_y s_z| m``, and
+    the inertia ``I' = |s_x s_y s_z| s² I`` for equal factors (a solid cylinder's rule for
+    unequal ones: :func:`_scaled_inertia`). Unscaled bodies are the template's. Muscle paths,
+    wrap objects and muscle lengths are not scaled. ``template``: the template ``.osim``
     (default: the import's source); ``marker_set``: as for ``export_osim``. Returns ``path``.
     """
     import tempfile
@@ -562,5 +651,11 @@ def export_scaled_osim(fitted: ScaleFit, path: str | Path, *, template: str | Pa
             inner.append(fn)
             ET.SubElement(mf, "scale").text = repr(k)
             ta.insert(i, mf)
+    # scaled bodies: geometry, mass centre, mass and inertia as OpenSim's Scale tool
+    for b_el in model_el.iterfind("./BodySet/objects/Body"):
+        g = group_of.get(str(b_el.get("name")))
+        if g is not None:
+            _scale_body(b_el, np.resize(np.asarray(x[list(sm.scale_index[g])], float), 3),
+                        f"{src.name}: body {b_el.get('name')!r}")
     text = ET.tostring(root, encoding="unicode")
     return atomic_write(Path(path), '<?xml version="1.0" encoding="UTF-8" ?>\n' + text + "\n")

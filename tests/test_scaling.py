@@ -265,6 +265,111 @@ def test_exported_scaled_model_is_ours(opensim_run, real_fit, tmp_path):
     assert err_p[below].max() > 0.01
 
 
+
+def _opensim_manual_scale(template: Path, factors: dict, out: Path) -> Path:
+    """OpenSim's Scale tool on ``template`` with manual factors ``factors`` (body -> (3,)):
+    a ``ScaleSet`` of applied ``Scale``s, ``scaling_order`` manualScale, the model scaler only
+    (no marker placer), ``preserve_mass_distribution`` false, no subject mass (-1)."""
+    import opensim as osim
+
+    osim.Logger.setLevelString("error")
+    scales = "".join(f"<Scale><scales>{' '.join(repr(float(v)) for v in s)}</scales><segment>{b}</segment>"
+                     "<apply>true</apply></Scale>" for b, s in factors.items())
+    setup = out.with_suffix(".setup.xml")
+    setup.write_text(
+        '<?xml version="1.0" encoding="UTF-8"?><OpenSimDocument Version="40000"><ScaleTool name="manual">'
+        f"<mass>-1</mass><GenericModelMaker><model_file>{template}</model_file>"
+        "<marker_set_file>Unassigned</marker_set_file></GenericModelMaker>"
+        "<ModelScaler><apply>true</apply><scaling_order> manualScale </scaling_order>"
+        f"<MeasurementSet><objects/></MeasurementSet><ScaleSet><objects>{scales}</objects></ScaleSet>"
+        "<marker_file>Unassigned</marker_file><time_range> -1 -1 </time_range>"
+        "<preserve_mass_distribution>false</preserve_mass_distribution>"
+        f"<output_model_file>{out}</output_model_file></ModelScaler>"
+        "<MarkerPlacer><apply>false</apply></MarkerPlacer></ScaleTool></OpenSimDocument>")
+    osim.ScaleTool(str(setup)).run()  # False without a marker placement; the model is written
+    assert out.exists(), f"OpenSim's Scale tool wrote no {out}"
+    return out
+
+
+def _bodies(path: Path) -> dict:
+    """body -> {mass, mass_center, inertia, geometry: {name: scale_factors}, frame} of an .osim."""
+    import xml.etree.ElementTree as ET
+
+    def v(el, tag):
+        return np.array((el.findtext(tag) or "").split(), float)
+
+    out = {}
+    for b in ET.parse(path).getroot().iter("Body"):
+        geoms = b.find("attached_geometry")
+        out[b.get("name")] = dict(
+            mass=v(b, "mass"), mass_center=v(b, "mass_center"), inertia=v(b, "inertia"),
+            geometry={g.get("name"): v(g, "scale_factors") for g in (geoms if geoms is not None else [])},
+            frame=v(b, "FrameGeometry"))
+    return out
+
+
+def test_exported_scaled_bodies_are_opensims(data_dir, gait, real_fit, tmp_path):
+    """Every scaled body of the written .osim is what OpenSim's Scale tool makes of the template
+    with our factors as manual scales (``preserve_mass_distribution`` false, no subject mass):
+    mass (times s_x s_y s_z), mass centre, the 6 inertia entries and every attached geometry's
+    ``scale_factors`` within 1e-9 relative; the bodies' FrameGeometry and every unscaled body
+    are the template's. On the real fit (uniform factors, all 13 bodies scaled) and on
+    per-axis factors on 6 bodies (pelvis, right leg: OpenSim's cylinder rule for the inertia
+    with the cylinder along x, y, z and on ties; left leg and torso unscaled)."""
+    import types
+
+    import opensim as osim
+
+    from mocap_graph.scaling import ScaleFit, export_scaled_osim, scale_model
+
+    template = data_dir / FOLDER / "gait2354_simbody.osim"
+    tb = _bodies(template)
+    sf, _, _ = real_fit
+    per_axis = {"pelvis": [1.12, 0.93, 1.21], "femur_r": [1.04, 1.15, 0.91], "tibia_r": [0.95, 1.08, 1.17],
+                "talus_r": [1.1, 0.9, 1.2], "calcn_r": [0.92, 1.18, 1.06], "toes_r": [1.07, 0.94, 1.13]}
+    sm = scale_model(gait, bodies=list(per_axis), per_axis=True, coupled_scale=per_axis)
+    x = sm.x0.copy()
+    for b, s in per_axis.items():
+        x[list(sm.scale_index[b])] = s
+    by_hand = ScaleFit(sm, types.SimpleNamespace(W=x[sm.model.constant_indices]), per_axis, {}, 1)
+    for case, fitted in (("real fit", sf), ("per-axis", by_hand)):
+        factors = {b: np.resize(np.asarray(v, float), 3) for g, v in fitted.factors.items()
+                   for b in fitted.scaled.groups[g]}
+        ours_path = export_scaled_osim(fitted, tmp_path / f"{case}.osim".replace(" ", "_"))
+        ours = _bodies(ours_path)
+        theirs = _bodies(_opensim_manual_scale(template, factors, tmp_path / f"opensim_{case}.osim".replace(" ", "_")))
+        assert set(ours) == set(theirs) == set(tb)
+        for b, t in tb.items():
+            o, r = ours[b], theirs[b]
+            for key in ("mass", "mass_center", "inertia"):
+                assert o[key].shape == r[key].shape == t[key].shape, (case, b, key)
+                assert np.allclose(o[key], r[key], rtol=1e-9, atol=0.0), (case, b, key, o[key], r[key])
+            assert set(o["geometry"]) == set(r["geometry"]) == set(t["geometry"]) and o["geometry"], (case, b)
+            for g in t["geometry"]:
+                assert np.allclose(o["geometry"][g], r["geometry"][g], rtol=1e-9, atol=0.0), (case, b, g)
+            assert np.array_equal(o["frame"], t["frame"]) and np.array_equal(r["frame"], t["frame"])
+            if b in factors:  # OpenSim did scale it: the agreement is not the template's twice
+                assert abs(r["mass"][0] / t["mass"][0] - np.prod(factors[b])) < 1e-12, (case, b)
+                assert all(np.allclose(r["geometry"][g], factors[b]) for g in t["geometry"]), (case, b)
+            else:  # unscaled: the template's, exactly
+                for key in ("mass", "mass_center", "inertia"):
+                    assert np.array_equal(o[key], t[key]), (case, b, key)
+                assert all(np.array_equal(o["geometry"][g], t["geometry"][g]) for g in t["geometry"])
+        if case == "per-axis":
+            assert {b for b in tb if b not in factors} == {"femur_l", "tibia_l", "talus_l", "calcn_l", "toes_l", "torso"}
+            # the cylinder rule is not the uniform one on these factors
+            s = factors["tibia_r"]
+            assert not np.allclose(theirs["tibia_r"]["inertia"], np.prod(s) * s[0] ** 2 * tb["tibia_r"]["inertia"],
+                                   rtol=1e-3)
+        else:
+            assert set(factors) == set(tb)
+        # the file loads, with OpenSim's total mass
+        model = osim.Model(str(ours_path))
+        state = model.initSystem()
+        total = sum(float(r["mass"][0]) for r in theirs.values())
+        assert abs(model.getTotalMass(state) - total) < 1e-9 * total, (case, model.getTotalMass(state), total)
+
+
 @pytest.mark.parametrize("xml", [
     '<Constant name="function"><value>0.3</value></Constant>',
     '<LinearFunction name="function"><coefficients>-0.2 0.05</coefficients></LinearFunction>',
