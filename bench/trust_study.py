@@ -92,6 +92,7 @@ def run_trial(seed: int, setting: str, n_frames: int) -> dict:
                stop_reason=_stop_reason(res.info), smoother_objective=float(res.objective),
                filter_objective=_filter_objective(res, f),
                measurement_chi2=res.info.get("measurement_chi2"),
+               gradient_norm=float(getattr(res, "gradient_norm", float("nan"))),
                restarts=len(res.info.get("restarts", [])))
     ef, es = (val.prediction_errors(e, sim.Y, mask) for e in (f, res.estimate))
     for who, e in (("filter", ef), ("smoother", es)):
