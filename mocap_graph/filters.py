@@ -310,6 +310,25 @@ _GATE_WINDOW = 25
 
 
 @njit(cache=True)
+def _median_of_first(a, k):
+    """``np.median(a[:k])`` for the gate's short windows (k <= _GATE_WINDOW), by insertion sort
+    of a copy: the same number, without compiling numba's general median (partition/select
+    kernels, ~3 s of the first run's compilation)."""
+    b = np.empty(k)
+    for i in range(k):
+        v = a[i]
+        j = i - 1
+        while j >= 0 and b[j] > v:
+            b[j + 1] = b[j]
+            j -= 1
+        b[j + 1] = v
+    h = k // 2
+    if k % 2 == 1:
+        return b[h]
+    return 0.5 * (b[h - 1] + b[h])
+
+
+@njit(cache=True)
 def _gate_sensors(r, J, P, V, obs, r_start, zero_cols, gate, gate_median, max_gated, gated_run,
                   recent, n_recent, gated_t):
     """Innovation gating at the prior mean: sensor s is left out of this frame when
@@ -353,7 +372,7 @@ def _gate_sensors(r, J, P, V, obs, r_start, zero_cols, gate, gate_median, max_ga
         c = 1.0
         k = min(n_recent[si], recent.shape[1])
         if k > 0:
-            c = max(1.0, np.median(recent[si, :k]) / gate_median[si])
+            c = max(1.0, _median_of_first(recent[si], k) / gate_median[si])
         if np.isfinite(d2):
             recent[si, n_recent[si] % recent.shape[1]] = d2
             n_recent[si] += 1

@@ -27,6 +27,7 @@ with respect to their local perturbations, and so is ``J`` (nothing here changes
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numba import njit
@@ -120,41 +121,22 @@ def _residual_into(y, x, parent, joint, axis, x_start, x_end, coupling, coupling
 
 @njit(cache=True)
 def _residual_batch(Y, X, parent, joint, axis, x_start, x_end, coupling, coupling_table, sens_seg,
-                    sens_type, y_start, r_start, nR, with_jac):
-    """Residuals (T, nR), predictions (T, nY) and Jacobians (T, nR, nX) for every frame."""
-    T = X.shape[0]
-    nX = X.shape[1]
-    n = parent.size
-    rr = np.empty((T, nR))
-    pp = np.empty((T, Y.shape[1]))
-    JJ = np.zeros((T, nR, nX if with_jac else 0))
-    p = np.empty((n, 3))
-    q = np.empty((n, 4))
-    R = np.empty((n, 3, 3))
-    Jp = np.zeros((n, 3, nX if with_jac else 0))
-    Jw = np.zeros((n, 3, nX if with_jac else 0))
-    col_of = np.arange(nX)  # all columns
-    for t in range(T):
-        # with_jac passed on as a runtime flag (one compiled kinematics for both cases)
-        _residual_into(Y[t], X[t], parent, joint, axis, x_start, x_end, coupling,
-                       coupling_table, col_of, x_end, sens_seg, sens_type, y_start, r_start,
-                       with_jac, rr[t], pp[t], JJ[t], p, q, R, Jp, Jw)
-    return rr, pp, JJ
-
-
-@njit(cache=True)
-def _residual_batch_columns(Y, X, parent, joint, axis, x_start, x_end, coupling, coupling_table,
-                            sens_seg, sens_type, y_start, r_start, nR, col_of, col_end):
-    """Like :func:`_residual_batch` with Jacobians, but only for the columns of the column map
-    ``col_of``, ``col_end`` (:func:`.kinematics.column_map`): (T, nR, nC) instead of
-    (T, nR, nX). For estimators that need a few entries' derivatives (the whole-body model in
-    mode 1: 23 of 209 columns, 9x less memory and Jacobian work)."""
+                    sens_type, y_start, r_start, nR, col_of, col_end, with_jac):
+    """Residuals (T, nR), predictions (T, nY) and, if ``with_jac``, Jacobians (T, nR, nC) for
+    every frame, in the columns of the column map ``col_of``, ``col_end``
+    (:func:`.kinematics.column_map`; the identity map ``arange(nX)``, ``x_end`` gives all nX
+    columns; estimators that need a few entries' derivatives ask for those: the whole-body
+    model in mode 1, 23 of 209 columns, 9x less memory and Jacobian work). Without ``with_jac``
+    the Jacobian is (T, nR, 0). One kernel for every case: each compiled top-level kernel
+    optimises again the kinematics it calls, so fewer of them is a shorter first run
+    (docs/method.md 'Compiled kernels')."""
     T = X.shape[0]
     n = parent.size
     nC = 0
-    for c in col_of:
-        if c >= 0:
-            nC += 1
+    if with_jac:
+        for c in col_of:
+            if c >= 0:
+                nC += 1
     rr = np.empty((T, nR))
     pp = np.empty((T, Y.shape[1]))
     JJ = np.zeros((T, nR, nC))
@@ -163,12 +145,28 @@ def _residual_batch_columns(Y, X, parent, joint, axis, x_start, x_end, coupling,
     R = np.empty((n, 3, 3))
     Jp = np.zeros((n, 3, nC))
     Jw = np.zeros((n, 3, nC))
-    jac = T >= 0  # a runtime True (see _residual_batch)
     for t in range(T):
         _residual_into(Y[t], X[t], parent, joint, axis, x_start, x_end, coupling, coupling_table,
-                       col_of, col_end, sens_seg, sens_type, y_start, r_start, jac, rr[t], pp[t],
+                       col_of, col_end, sens_seg, sens_type, y_start, r_start, with_jac, rr[t], pp[t],
                        JJ[t], p, q, R, Jp, Jw)
     return rr, pp, JJ
+
+
+def batch_residuals(k: Any, Y: np.ndarray, X: np.ndarray, jacobian: bool,
+                    columns: tuple[np.ndarray, np.ndarray] | None = None
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`_residual_batch` with the kernel arrays ``k`` (:func:`kernel_arrays`): ``(r (T, nR),
+    pred (T, nY), J (T, nR, nC))``, J in the columns ``columns = (col_of, col_end)`` of
+    :func:`.kinematics.column_map` (default: all nX), (T, nR, 0) without ``jacobian``. ``Y``,
+    ``X`` must be C-contiguous float64 (other layouts would be other compiled versions)."""
+    if columns is None:
+        col_of, col_end = np.arange(X.shape[1], dtype=np.int64), k.x_end
+    else:
+        col_of, col_end = columns
+    return _residual_batch(Y, X, k.parent, k.joint, k.axis, k.x_start, k.x_end, k.coupling,
+                           k.coupling_table, k.sensor_segments, k.sensor_type, k.y_start, k.r_start,
+                           k.nR, np.ascontiguousarray(col_of, dtype=np.int64),
+                           np.ascontiguousarray(col_end, dtype=np.int64), bool(jacobian))
 
 
 @dataclass(frozen=True)
@@ -329,7 +327,5 @@ def evaluate_residuals(model: KinematicModel, Y, X, *, jacobian: bool = True,
     if X.shape[0] != Y.shape[0]:
         raise DataShapeError(f"states have {X.shape[0]} frames, measurements {Y.shape[0]}")
     k = kernel_arrays(model, rotations)
-    r, pred, J = _residual_batch(Y, X, k.parent, k.joint, k.axis, k.x_start, k.x_end,
-                                 k.coupling, k.coupling_table, k.sensor_segments, k.sensor_type,
-                                 k.y_start, k.r_start, k.nR, jacobian)
+    r, pred, J = batch_residuals(k, Y, X, jacobian)
     return ResidualEvaluation(r, pred, J if jacobian else None, ~np.isnan(r))

@@ -16,7 +16,7 @@ from mocap_graph.io.opensim import _natural_spline, _piecewise_linear, _simm_spl
 from mocap_graph.kinematics import column_map, forward_kinematics, kernel_arrays
 from mocap_graph.model import Coupling, KinematicModel, PiecewisePolynomial, Segment, SensorType
 from mocap_graph.priors import Priors, compressed_priors
-from mocap_graph.residuals import _residual_batch_columns, evaluate_residuals
+from mocap_graph.residuals import batch_residuals, evaluate_residuals
 from mocap_graph.simulate import simulate
 
 # gait2354's knee_r translation1 (SimmSpline of knee_angle_r)
@@ -183,9 +183,7 @@ def test_coupled_column_subsets_equal_full_jacobian(seed):
                  np.flatnonzero(~mc.known)):
         cols = np.unique(np.concatenate([cols, roots[:1]]))
         col_of, col_end = column_map(mc, cols)
-        _, _, J = _residual_batch_columns(Y, X, k.parent, k.joint, k.axis, k.x_start, k.x_end,
-                                          k.coupling, k.coupling_table, k.sensor_segments,
-                                          k.sensor_type, k.y_start, k.r_start, k.nR, col_of, col_end)
+        _, _, J = batch_residuals(k, Y, X, True, (col_of, col_end))
         np.testing.assert_array_equal(J, Jfull[:, :, cols])
 
 

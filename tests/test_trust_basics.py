@@ -119,3 +119,15 @@ def test_every_sample_kept_without_rejection(arm):
     Y[150, 0:3] += 1e3
     s = mg.smooth(m, Y, pr, config=dataclasses.replace(SmootherConfig(), outliers=None, warn=False))
     assert s.info["n_outliers"] == 0 and not s.outliers[0].any()
+
+
+def test_gate_median_is_numpys():
+    """The filters' gate takes the median of a sensor's recent innovations with a small compiled
+    insertion sort (numba's general median costs seconds of first-run compilation): the same
+    number as ``np.median`` for every window length the gate uses, with ties and both parities."""
+    from mocap_graph.filters import _GATE_WINDOW, _median_of_first
+
+    rng = np.random.default_rng(3)
+    for k in range(1, _GATE_WINDOW + 1):
+        for a in (rng.chisquare(3, _GATE_WINDOW), np.round(rng.normal(size=_GATE_WINDOW), 1)):
+            assert _median_of_first(a, k) == np.median(a[:k])

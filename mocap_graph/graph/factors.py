@@ -52,7 +52,7 @@ from ..kinematics import check_rotations, column_map, kernel_arrays
 from ..manifold import right_jacobian, rotation_triplets, state_minus, state_minus_jacobians, state_retract
 from ..model import Category, KinematicModel
 from ..priors import Priors, check_priors, check_scales
-from ..residuals import _residual_batch, _residual_batch_columns, check_measurements
+from ..residuals import batch_residuals, check_measurements
 
 __all__ = ["W_KEY", "GraphProblem", "RobustLoss", "build_nonlinear_graph"]
 
@@ -375,14 +375,9 @@ class GraphProblem:
             # Jacobian columns of the estimated entries only (in state order); the inactive
             # ones (e.g. 186 of the gait model's 209 entries in mode 1) are never computed
             col_of, col_end, pos_p, pos_w = self._columns
-            r, pred, J = _residual_batch_columns(Y, X, k.parent, k.joint, k.axis, k.x_start,
-                                                 k.x_end, k.coupling, k.coupling_table,
-                                                 k.sensor_segments, k.sensor_type,
-                                                 k.y_start, k.r_start, k.nR, col_of, col_end)
+            r, pred, J = batch_residuals(k, Y, X, True, (col_of, col_end))
         else:
-            r, pred, J = _residual_batch(Y, X, k.parent, k.joint, k.axis, k.x_start, k.x_end,
-                                         k.coupling, k.coupling_table, k.sensor_segments,
-                                         k.sensor_type, k.y_start, k.r_start, k.nR, False)
+            r, pred, J = batch_residuals(k, Y, X, False)
         missing = np.isnan(r)
         r0 = np.where(missing, 0.0, r)
         if jacobian and missing.any():
@@ -636,9 +631,7 @@ def _observed_rows(model: KinematicModel, Y: np.ndarray) -> np.ndarray:
     # the NaN pattern of r depends on y only, so any finite state gives it (a writable array:
     # a read-only one would be another numba specialisation)
     X = np.zeros((Y.shape[0], model.nX))
-    r, _, _ = _residual_batch(Y, X, k.parent, k.joint, k.axis, k.x_start, k.x_end, k.coupling,
-                              k.coupling_table, k.sensor_segments, k.sensor_type, k.y_start,
-                              k.r_start, k.nR, False)
+    r, _, _ = batch_residuals(k, Y, X, False)
     return ~np.isnan(r)
 
 

@@ -16,7 +16,7 @@ Marginal covariances, with ``G_k = -R_k⁻¹ [S_k  U_k]`` and ``Σ_W = R_w⁻¹ 
 
 This is what a Bayes tree's marginals compute for this chain-plus-hub structure, in O(T) small
 dense products (``gtsam.Marginals`` grows faster than linearly here; README "Performance").
-Both kernels are compiled with numba. ``tests/test_graph_factors.py`` checks them against
+Back-substitution is compiled with numba; the covariance recursion is NumPy + LAPACK. ``tests/test_graph_factors.py`` checks them against
 ``gtsam.Marginals``; the linear-Gaussian tests against a Kalman filter + RTS smoother.
 """
 
@@ -26,6 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
+from scipy.linalg.lapack import dtrtri
 
 __all__ = [
     "ConditionalBlock",
@@ -117,17 +118,6 @@ def _upper_solve(R, b):
 
 
 @njit(cache=True)
-def _upper_inverse(R):
-    n = R.shape[0]
-    Ri = np.zeros((n, n))
-    for c in range(n):
-        e = np.zeros(n)
-        e[c] = 1.0
-        Ri[:, c] = _upper_solve(R, e)
-    return Ri
-
-
-@njit(cache=True)
 def _back_substitute(R, S, U, d, dW):
     T, n = d.shape
     dX = np.empty((T, n))
@@ -144,61 +134,55 @@ def back_substitute(chain: ConditionalChain, dW: np.ndarray) -> np.ndarray:
     return _back_substitute(chain.R, chain.S, chain.U, chain.d, np.ascontiguousarray(dW, dtype=float))
 
 
-@njit(cache=True)
-def _chain_covariances(R, S, U, Sigma_W):
+def _upper_inverse(R: np.ndarray) -> np.ndarray:
+    """``R⁻¹`` of an upper-triangular ``R`` (LAPACK ``dtrtri``)."""
+    Ri, info = dtrtri(R, lower=0)
+    if info != 0:  # a zero on the diagonal: the conditional is singular
+        raise np.linalg.LinAlgError(f"singular triangular factor (dtrtri info {info})")
+    return Ri
+
+
+def _covariance_recursion(chain: ConditionalChain, Sigma_W: np.ndarray, lag: bool
+                          ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """The backward recursion of the module docstring, newest frame first:
+
+        G_k = -R_k⁻¹ [S_k  U_k],   A_k = G_k Σ_{k+1,W} [I; 0],   B_k = C_k = G_k Σ_{k+1,W} [0; I]
+        Σ_k = R_k⁻¹ R_k⁻ᵀ + A_k (-R_k⁻¹ S_k)ᵀ + B_k (-R_k⁻¹ U_k)ᵀ,     lag_k = A_k
+
+    NumPy with LAPACK's triangular inverse: O(T) products of (n x n) and (n x nW) blocks, each
+    one BLAS call, so a Python loop costs about what a compiled one does (measured: 6 000 frames,
+    n 61, nW 60, within load noise of the former numba kernel) and nothing to compile on the
+    first run (about 7 s of numba compilation saved, docs/method.md 'Compiled kernels')."""
+    R, S, U = chain.R, chain.S, chain.U
     T, n, _ = R.shape
     nW = U.shape[2]
     cov = np.empty((T, n, n))
     cw = np.empty((T, n, nW))
+    lags = np.zeros((max(T - 1, 0), n, n)) if lag else None
     for t in range(T - 1, -1, -1):
         Ri = _upper_inverse(R[t])
         own = Ri @ Ri.T
-        Gw = -Ri @ U[t]
+        Gw = -(Ri @ U[t])
         if t < T - 1:
-            Gs = -Ri @ S[t]
+            Gs = -(Ri @ S[t])
             A = Gs @ cov[t + 1] + Gw @ cw[t + 1].T  # G Σ_sep, first block column
             B = Gs @ cw[t + 1] + Gw @ Sigma_W  # G Σ_sep, W block column
-            cov[t] = own + A @ Gs.T + B @ Gw.T
-            cw[t] = B
+            c = own + A @ Gs.T + B @ Gw.T
+            if lags is not None:
+                lags[t] = A
         else:
             B = Gw @ Sigma_W
-            cov[t] = own + B @ Gw.T
-            cw[t] = B
-        cov[t] = 0.5 * (cov[t] + cov[t].T)
-    return cov, cw
+            c = own + B @ Gw.T
+        cw[t] = B
+        cov[t] = 0.5 * (c + c.T)
+    return cov, cw, lags
 
 
 def chain_covariances(chain: ConditionalChain, Sigma_W: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Marginal covariances (T, n, n) of every frame and cross-covariances (T, n, nW) with the
     constants, given the constants' marginal covariance ``Sigma_W`` (nW, nW)."""
-    return _chain_covariances(chain.R, chain.S, chain.U, np.ascontiguousarray(Sigma_W, dtype=float))
-
-
-@njit(cache=True)
-def _chain_lag_covariances(R, S, U, Sigma_W):
-    # the recursion of _chain_covariances, keeping Cov(X_t, X_{t+1}) = G_t Σ_{t+1,W}[:, :n]
-    T, n, _ = R.shape
-    nW = U.shape[2]
-    cov = np.empty((T, n, n))
-    cw = np.empty((T, n, nW))
-    lag = np.zeros((max(T - 1, 0), n, n))
-    for t in range(T - 1, -1, -1):
-        Ri = _upper_inverse(R[t])
-        own = Ri @ Ri.T
-        Gw = -Ri @ U[t]
-        if t < T - 1:
-            Gs = -Ri @ S[t]
-            A = Gs @ cov[t + 1] + Gw @ cw[t + 1].T
-            B = Gs @ cw[t + 1] + Gw @ Sigma_W
-            cov[t] = own + A @ Gs.T + B @ Gw.T
-            cw[t] = B
-            lag[t] = A
-        else:
-            B = Gw @ Sigma_W
-            cov[t] = own + B @ Gw.T
-            cw[t] = B
-        cov[t] = 0.5 * (cov[t] + cov[t].T)
-    return cov, cw, lag
+    cov, cw, _ = _covariance_recursion(chain, np.ascontiguousarray(Sigma_W, dtype=float), False)
+    return cov, cw
 
 
 def chain_lag_covariances(chain: ConditionalChain, Sigma_W: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -209,7 +193,9 @@ def chain_lag_covariances(chain: ConditionalChain, Sigma_W: np.ndarray) -> tuple
 
     (``X_k = G_k [X_{k+1}; W] + ε_k`` with ``ε_k`` independent of ``(X_{k+1}, W)``). The E-step of
     :func:`mocap_graph.noise.estimate_noise` needs them for ``E[(X_{k+1} - X_k)²]``."""
-    return _chain_lag_covariances(chain.R, chain.S, chain.U, np.ascontiguousarray(Sigma_W, dtype=float))
+    cov, cw, lags = _covariance_recursion(chain, np.ascontiguousarray(Sigma_W, dtype=float), True)
+    assert lags is not None
+    return cov, cw, lags
 
 
 def upper_covariance(R: np.ndarray) -> np.ndarray:
