@@ -40,4 +40,3 @@ def test_stale_kernel_cache_is_removed_and_a_fresh_one_kept(tmp_path):
     assert not list(folder.glob("kinematics.*.nb[ic]"))
     assert other.exists()
     assert stamp.read_text(encoding="ascii").strip() != "0" * 64
-
