@@ -63,7 +63,36 @@ def _em_row(name: str, est, t_em: float, t_solve: float) -> dict:
             "halvings": est.info["halvings"], "steps": est.info["steps"]}
 
 
-def bench_hand(frames: int, uncertainty: str = "curvature") -> dict:
+#: the hand-tuned grid of the withheld-marker comparison: ratio x datV (datS, datR the original's)
+HAND_GRID = {"ratio": (1.0, 10.0, 50.0, 250.0), "datV": (0.25, 1.0, 4.0)}
+
+
+def hand_grid(m, Y, Y_train, mask) -> list[dict]:
+    """The default smoother's withheld-marker error over :data:`HAND_GRID` (one solve each)."""
+    out = []
+    for ratio in HAND_GRID["ratio"]:
+        for datV in HAND_GRID["datV"]:
+            r, t = _timed(lambda: mg.smooth(m, Y_train, mg.compressed_priors(m, 1 / 66, [10, 50], [0, 50], datV, ratio)))
+            out.append({"ratio": ratio, "datV": datV, **prediction_errors(r.estimate, Y, mask).summary(),
+                        "converged": bool(r.converged), "seconds": t})
+            print(f"  grid ratio {ratio:g} datV {datV:g}: RMS {out[-1]['rms']:.3f}", flush=True)
+    return out
+
+
+def bench_hand_grid_only(frames: int) -> dict:
+    from mocap_graph.data import load_mat
+
+    m = mg.KinematicModel.from_segment_matrix(load_mat("reference/ref_hand.mat")["segment"])
+    Y = load_mat("seed/hand_data.mat")["data"].T[:frames]
+    Y_train, mask = withhold(m, Y, 0.10, seed=0)
+    grid = hand_grid(m, Y, Y_train, mask)
+    return {"problem": f"hand_grid_{Y.shape[0]}", "grid": grid, "grid_best_rms": min(g["rms"] for g in grid)}
+
+
+def bench_hand(frames: int, uncertainty: str = "curvature", start: str = "original", grid: bool = False) -> dict:
+    """``start``: EM from the original's settings (datR [0, 50], datV 1, ratio 1) or from
+    settings 10x too loose (datR [0, 500], datV 10, ratio 1); ``grid``: also the withheld-marker
+    error of the default smoother over :data:`HAND_GRID`."""
     from mocap_graph.data import load_mat
 
     seg = load_mat("reference/ref_hand.mat")["segment"]
@@ -72,20 +101,79 @@ def bench_hand(frames: int, uncertainty: str = "curvature") -> dict:
     Y_train, mask = withhold(m, Y, 0.10, seed=0)
     original = mg.compressed_priors(m, 1 / 66, [10, 50], [0, 50], 1.0, 1.0)
     ratio50 = mg.compressed_priors(m, 1 / 66, [10, 50], [0, 50], 1.0, 50.0)
+    em_start = original if start == "original" else mg.compressed_priors(m, 1 / 66, [10, 50], [0, 500], 10.0, 1.0)
     mg.smooth(m, Y_train[:50], original)  # compile
     before, t_solve = _timed(lambda: mg.smooth(m, Y_train, original))
     at50 = mg.smooth(m, Y_train, ratio50)
-    est, t_em = _timed(lambda: estimate_noise(m, Y_train, original, uncertainty=uncertainty))
-    row = _em_row(f"hand_recording_{Y.shape[0]}", est, t_em, t_solve)
+    est, t_em = _timed(lambda: estimate_noise(m, Y_train, em_start, uncertainty=uncertainty))
+    row = _em_row(f"hand_recording_{Y.shape[0]}_from_{start}", est, t_em, t_solve)
     errs = {k: prediction_errors(r.estimate, Y, mask).summary()
             for k, r in (("original", before), ("ratio50", at50), ("estimated", est.result))}
+    pe = prediction_errors(est.result.estimate, Y, mask)
+    row["estimated_rms_per_marker"] = {n: float(np.sqrt(np.mean(pe.errors[pe.sensor == s] ** 2)))
+                                       for s, n in enumerate(m.sensor_names())}
+    pb = prediction_errors(before.estimate, Y, mask)
+    row["original_rms_per_marker"] = {n: float(np.sqrt(np.mean(pb.errors[pb.sensor == s] ** 2)))
+                                      for s, n in enumerate(m.sensor_names())}
+    row["n_outliers"] = {"original": before.info.get("n_outliers"), "estimated": est.result.info.get("n_outliers")}
+    if grid:
+        row["grid"] = hand_grid(m, Y, Y_train, mask)
+        best = min(g["rms"] for g in row["grid"])
+        row["grid_best_rms"] = best
+        row["estimated_over_best"] = errs["estimated"]["rms"] / best
     row.update({"withheld": errs, "sensor_std": est.sensor_std, "sensor_std_se": est.sensor_std_se,
                 "drift_std": est.drift_std, "drift_std_se": est.drift_std_se,
                 "standardized": est.standardized, "warnings": est.warnings})
     return row
 
 
-def synthetic(model_name: str, frames: int, seed: int = 0):
+#: gait2354 family: per-frame drift std (dt 0.01 s) by coordinate, the joints 10x apart
+#: (hips and knees 0.02 rad against lumbar and subtalar 0.002 rad).
+GAIT_DRIFT = {"pelvis.ground_pelvis": 2e-3, "pelvis.pelvis": 5e-3, "femur": 0.02, "torso.lumbar": 2e-3,
+              "tibia": 0.02, "talus": 0.01, "calcn": 2e-3, "toes": 5e-3}
+GAIT_FOLDER = "opensim_gait2354"
+
+
+def gait_model():
+    """gait2354 imported with its scale marker set (39 markers, 23 estimated coordinates)."""
+    from mocap_graph.data import data_path
+    from mocap_graph.io import import_osim
+
+    f = data_path(GAIT_FOLDER)
+    return import_osim(f / "gait2354_simbody.osim", marker_set=f / "gait2354_Scale_MarkerSet.xml")
+
+
+def _gait_family(rng: np.random.Generator, imp=None, known_constants: bool = False):
+    """(model, per-frame drift std (nX,), first frame, starting priors): Brownian motion from the
+    model's default pose; the priors are physical_priors at 100 Hz (markers 10 mm: loose) with
+    the constants' mean off by 0.3 of their prior std. The toes carry no marker of the set, so
+    the mtp angles are made known (their drift is not in the data). ``known_constants``: every
+    constant known at its true value too (a calibrated model; a smaller problem)."""
+    from mocap_graph.priors import physical_priors
+
+    imp = gait_model() if imp is None else imp
+    m = imp.model
+    known = [int(i) for i in np.flatnonzero(m.known)] + [m.state_index(f"toes_{s}.mtp_angle_{s}.angle") for s in "rl"]
+    if known_constants:
+        known += [int(i) for i in m.constant_indices]
+    m = m.with_known(known)
+    drift = np.zeros(m.nX)
+    for i, n in enumerate(m.state_names):
+        if m.state_type[i] == 1 and not m.known[i]:  # coupled knee translations follow the angle
+            drift[i] = next(v for k, v in GAIT_DRIFT.items() if n.startswith(k))
+    x_first = imp.x0.copy()
+    base = physical_priors(m, 0.01, x0=x_first)
+    c = m.constant_indices
+    x0 = x_first.copy()
+    if not known_constants:
+        x0[c] += 0.3 * np.sqrt(np.diag(base.S0))[c] * rng.standard_normal(c.size)
+    return m, drift, x_first, physical_priors(m, 0.01, x0=x0)
+
+
+def synthetic(model_name: str, frames: int, seed: int = 0, imp=None):
+    """(model, simulation, drift std (nX,), sensor std (n_sensors,), starting priors) of a
+    family: "arm", "hand" (five-finger), "gait" (gait2354, constants estimated) or
+    "gait_calibrated" (constants known); ``imp``: the imported gait model, to reuse."""
     rng = np.random.default_rng(seed)
     if model_name == "arm":
         arm = mg.three_link_arm()
@@ -99,6 +187,9 @@ def synthetic(model_name: str, frames: int, seed: int = 0):
         c = m.constant_indices
         x0[c] += 0.3 * np.sqrt(np.diag(arm.priors().S0))[c] * rng.standard_normal(c.size)
         pr = arm.priors(x0=x0)
+    elif model_name in ("gait", "gait_calibrated"):
+        m, drift, x_first, pr = _gait_family(rng, imp, known_constants=model_name == "gait_calibrated")
+        ss = np.exp(rng.uniform(np.log(0.5e-3), np.log(5e-3), m.n_sensors))  # 0.5-5 mm, in m
     else:
         hand = mg.five_finger_hand()
         m = hand.model
@@ -118,6 +209,19 @@ def synthetic(model_name: str, frames: int, seed: int = 0):
     return m, sim, drift, ss, pr
 
 
+def coverage_z(result, X_true) -> np.ndarray:
+    """(T, nPa) standardised errors of the time-varying entries, hinge angles (whose
+    measurements repeat every 2π) wrapped to (-π, π] first: a 2π offset is no error."""
+    from mocap_graph.graph.smoother import _hinge_columns
+
+    e = result.estimate
+    p = result.problem.p_idx
+    err = e.X[:, p] - X_true[:, p]
+    h = _hinge_columns(result.problem)
+    err[:, h] = (err[:, h] + np.pi) % (2 * np.pi) - np.pi
+    return err / e.Err[:, p]
+
+
 def bench_synthetic(model_name: str, frames: int, max_iterations: int = 100) -> dict:
     m, sim, drift, ss, pr = synthetic(model_name, frames)
     mg.smooth(m, sim.Y[:50], pr)  # compile
@@ -128,8 +232,7 @@ def bench_synthetic(model_name: str, frames: int, max_iterations: int = 100) -> 
     p = est.result.problem.p_idx
     row["sensor_ratio"] = {n: est.sensor_std[n] / s for n, s in zip(m.sensor_names(), ss)}
     row["drift_ratio"] = {m.state_names[i]: est.drift_std[m.state_names[i]] / drift[i] for i in p}
-    e = est.result.estimate
-    z = (e.X[:, p] - sim.X_true[:, p]) / e.Err[:, p]
+    z = coverage_z(est.result, sim.X_true)
     row["coverage95"] = float(np.mean(np.abs(z) < 1.959964))
     return row
 
@@ -141,8 +244,7 @@ def study(model_name: str, frames: int, n_seeds: int) -> dict:
         t = time.perf_counter()
         est = estimate_noise(m, sim.Y, pr, uncertainty="none")
         p = est.result.problem.p_idx
-        e = est.result.estimate
-        z = (e.X[:, p] - sim.X_true[:, p]) / e.Err[:, p]
+        z = coverage_z(est.result, sim.X_true)
         L, rnd = np.array(est.log_likelihood), np.array(est.info["round"])
         falls = any(np.any(np.diff(L[rnd == r]) < 0) for r in np.unique(rnd))
         per_seed.append({"seed": seed, "seconds": time.perf_counter() - t, "iterations": est.iterations,
@@ -166,14 +268,18 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--hand-frames", type=int, default=1000)
     ap.add_argument("--synthetic-frames", type=int, default=10000)
-    ap.add_argument("--synthetic-model", choices=("arm", "hand"), default="arm")
+    ap.add_argument("--synthetic-model", choices=("arm", "hand", "gait", "gait_calibrated"), default="arm")
     ap.add_argument("--synthetic-max-iterations", type=int, default=100,
                     help="EM iterations at most on the synthetic trial (a few suffice for the time per iteration)")
     ap.add_argument("--skip-hand", action="store_true")
     ap.add_argument("--hand-uncertainty", choices=("curvature", "none"), default="curvature",
                     help="standard errors of the hand's estimated noise (curvature: one E-step per parameter)")
+    ap.add_argument("--hand-start", choices=("original", "loose"), default="original",
+                    help="EM from the original's settings or from settings 10x too loose")
+    ap.add_argument("--hand-grid", action="store_true", help="also the hand-tuned grid of ratio x datV")
+    ap.add_argument("--hand-grid-only", action="store_true", help="only the hand-tuned grid (no EM)")
     ap.add_argument("--study", type=int, default=0, help="seeds of the recovery study (0: none)")
-    ap.add_argument("--study-model", choices=("arm", "hand"), default="arm")
+    ap.add_argument("--study-model", choices=("arm", "hand", "gait", "gait_calibrated"), default="arm")
     ap.add_argument("--study-frames", type=int, default=1000)
     ap.add_argument("--out", default=str(Path(__file__).resolve().parent / "results" / "noise.json"))
     args = ap.parse_args(argv)
@@ -190,8 +296,11 @@ def main(argv=None) -> int:
             fh.write(json.dumps(row, default=float) + "\n")
         print(f"measured {row['problem']}", flush=True)
 
-    if not args.skip_hand:
-        rows.append(bench_hand(args.hand_frames, args.hand_uncertainty))
+    if args.hand_grid_only:
+        rows.append(bench_hand_grid_only(args.hand_frames))
+        keep(rows[-1])
+    elif not args.skip_hand:
+        rows.append(bench_hand(args.hand_frames, args.hand_uncertainty, args.hand_start, args.hand_grid))
         keep(rows[-1])
     if args.synthetic_frames:
         rows.append(bench_synthetic(args.synthetic_model, args.synthetic_frames, args.synthetic_max_iterations))
@@ -199,7 +308,7 @@ def main(argv=None) -> int:
     studies = [study(args.study_model, args.study_frames, args.study)] if args.study else []
     print(f"{'problem':<26} {'solve s':>8} {'EM s':>8} {'iters':>6} {'E-steps':>7} {'s/iter':>7} {'s/E-step':>8} "
           f"{'iter/solve':>10} conv")
-    for r in rows:
+    for r in [r for r in rows if "em_seconds" in r]:
         print(f"{r['problem']:<26} {r['smoother_seconds']:>8.2f} {r['em_seconds']:>8.1f} {r['em_iterations']:>6d} "
               f"{r['e_steps']:>7d} {r['em_seconds_per_iteration']:>7.2f} {r['em_seconds_per_e_step']:>8.2f} "
               f"{r['iteration_over_solve']:>10.2f} {r['converged']}")

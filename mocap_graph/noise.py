@@ -43,9 +43,12 @@ decreases; ``NoiseEstimate.info["halvings"]`` says how often the safeguard acted
 
 **Outliers.** With the smoother's :class:`~mocap_graph.graph.smoother.OutlierRejection`
 (default), the samples it flags at the starting noise are treated as missing data during EM (so
-they never inflate ``V``); after EM converges the gate is tested again at the new noise, and if
-the set changed EM runs again on the new set (at most ``outlier_rounds`` times; the likelihood
-of a new data set is a new series, recorded in ``info["round"]``).
+they never inflate ``V``), and the same set is left out of the final smoother at the estimated
+noise (``result.outliers``): the gate is not tested again at the estimated noise. (Re-testing
+it, ``outlier_rounds`` > 1, runs EM again on each new set; on the hand recording the gate at
+the estimated, smaller noise flagged fast motion the Brownian prior does not follow as
+outliers, and the withheld-marker error rose: docs/noise.md, 'Outliers'.) The likelihood of a
+new data set is a new series, recorded in ``info["round"]``.
 
 **Uncertainty** of the estimated standard deviations (``uncertainty="curvature"``): the
 observed information in ``u = log σ`` is the negative Hessian of ``log p(Y | θ)``; its gradient
@@ -356,7 +359,7 @@ def _check_options(per: str, drift: str, max_iterations, tol, uncertainty: str, 
 def estimate_noise(model: KinematicModel, Ys, priors: Priors, *, per: str = "sensor", drift: str = "entry",
                    estimate_x0: bool = False, max_iterations: int = 100, tol: float = 1e-5,
                    mode: int = 3, config: SmootherConfig | None = None, uncertainty: str = "curvature",
-                   max_halvings: int = 6, outlier_rounds: int = 3, accelerate: bool = True) -> NoiseEstimate:
+                   max_halvings: int = 6, outlier_rounds: int = 1, accelerate: bool = True) -> NoiseEstimate:
     """Estimate ``V`` (per sensor or per residual row) and ``R`` (per time-varying entry or per
     joint) by EM on the batch smoother (module docstring for the equations).
 
@@ -367,8 +370,9 @@ def estimate_noise(model: KinematicModel, Ys, priors: Priors, *, per: str = "sen
     ``log p(Y)`` per observed residual row; ``config``: the smoother's options (its
     ``outliers`` rule decides the samples left out of the V update; ``robust`` losses are not
     used during EM); ``uncertainty``: ``"curvature"`` (one extra E-step per parameter) or
-    ``"none"``; ``max_halvings``: of the safeguarded M-step; ``outlier_rounds``: EM runs at
-    most this many times as the outlier set settles; ``accelerate``: SQUAREM extrapolation
+    ``"none"``; ``max_halvings``: of the safeguarded M-step; ``outlier_rounds`` (1: the set
+    flagged at the starting noise is kept): with more, the gate is re-tested at the estimated
+    noise and EM runs again on a changed set, at most this many times; ``accelerate``: SQUAREM extrapolation
     (every accepted point still raises ``log p(Y)``; False is plain EM). Returns a :class:`NoiseEstimate`.
     """
     _check_options(per, drift, max_iterations, tol, uncertainty, outlier_rounds)
@@ -409,6 +413,7 @@ def estimate_noise(model: KinematicModel, Ys, priors: Priors, *, per: str = "sen
     converged = False
     stalled = False
     st: _Stats | None = None
+    round_log: list[dict] = []
     for rnd in range(outlier_rounds):
         Y_use = _mask_outliers(model, Ys, masks)
         t0 = time.perf_counter()
@@ -496,6 +501,11 @@ def estimate_noise(model: KinematicModel, Ys, priors: Priors, *, per: str = "sen
             if step is not None and step[1].loglik >= st.loglik:
                 accept(*step, f"squarem a={a:.3g}", t0)
                 n_steps += 1
+        round_log.append({"round": rnd, "log_likelihood": st.loglik, "e_steps": n_estep[0],
+                          "sensor_std": dict(zip(lay.v_names, map(float, np.exp(0.5 * th.uV)))),
+                          "drift_std": dict(zip(lay.r_names, map(float, np.exp(0.5 * th.uR)))),
+                          "outliers_per_sensor": np.sum([mk.sum(axis=0) for mk in masks], axis=0).tolist(),
+                          "priors": lay.priors_of(th)})
         if cfg.outliers is None:
             break
         prob = GraphProblem.create(model, Ys, lay.priors_of(th), mode=mode, rotations=cfg.rotations)
@@ -510,10 +520,13 @@ def estimate_noise(model: KinematicModel, Ys, priors: Priors, *, per: str = "sen
     em_esteps = n_estep[0]
     assert st is not None
     est_priors = lay.priors_of(th)
-    # the answer at the estimated noise, with the user's options on all the data
-    final_cfg = replace(cfg, warn=False)
-    final = solve_problem(GraphProblem.create(model, Ys, est_priors, mode=mode, rotations=cfg.rotations),
-                          final_cfg, X_init=X_cur)
+    # the answer at the estimated noise, the user's options, the EM's outliers left out (the
+    # gate is not re-tested at the estimated noise: module docstring, 'Outliers')
+    final_cfg = replace(cfg, warn=False, outliers=None)
+    final = solve_problem(GraphProblem.create(model, _mask_outliers(model, Ys, masks), est_priors, mode=mode,
+                                              rotations=cfg.rotations), final_cfg, X_init=X_cur)
+    final.info["outliers"] = [mk.copy() for mk in masks]
+    final.info["n_outliers"] = int(sum(mk.sum() for mk in masks))
     # uncertainty: curvature of log p(Y) in log-std (Fisher-identity gradient, finite differences)
     P = len(lay.v_rows) + len(lay.r_groups)
     se_u = np.full(P, np.nan)
@@ -555,13 +568,20 @@ def estimate_noise(model: KinematicModel, Ys, priors: Priors, *, per: str = "sen
     if np.any(np.array(halvings) > 0):
         notes.append(f"{int(np.count_nonzero(np.array(halvings)))} M-step(s) had to be shortened to keep "
                      "log p(Y) from falling (the model is linearised at a moving MAP)")
+    n_out = final.info["n_outliers"]
+    if n_out:
+        per_sensor = np.sum([mk.sum(axis=0) for mk in masks], axis=0)
+        snames_ = model.sensor_names()
+        worst = ", ".join(f"{snames_[s]} ({int(per_sensor[s])})" for s in np.argsort(-per_sensor)[:3] if per_sensor[s])
+        notes.append(f"{n_out} sensor samples flagged as outliers at the starting noise were left out of "
+                     f"the noise estimate and of the result (most: {worst}); see NoiseEstimate.result.outliers")
     notes += final.warnings
     if cfg.warn:
         for msg in notes:
             warnings.warn(msg, MocapGraphWarning, stacklevel=2)
     info = {"round": rounds, "halvings": halvings, "steps": steps, "seconds": seconds, "em_seconds": t_em,
             "e_steps": em_esteps,
-            "stalled": stalled, "outliers": masks, "n_observed_rows": n_obs}
+            "stalled": stalled, "outliers": masks, "n_observed_rows": n_obs, "rounds": round_log}
     return NoiseEstimate(sensor_std, drift_std, sensor_se, drift_se, uncertainty, est_priors, history,
                          final, standardized, converged, notes, info)
 
