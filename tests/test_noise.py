@@ -346,3 +346,41 @@ def test_smooth_noise_estimate_hook():
     assert not np.allclose(np.diag(r.priors.V), np.diag(pr.V))
     with pytest.raises(OptionError):
         mg.smooth(m, Y, pr, noise="guess")
+
+
+# ----------------------------------------------------------------------------- gait2354
+def test_gait2354_noise_recovered(data_dir):
+    """The gait2354 model imported from OpenSim (39 markers, 21 estimated coordinates; the
+    constants known, mtp angles known: no marker on the toes) driven by Brownian motion with
+    drift rates 10x apart between joints (bench/bench_noise.py ``GAIT_DRIFT``) and per-marker
+    noise 0.5-5 mm, 2 seeds x 100 frames (cost), EM from physical_priors (10 mm markers): median
+    over the seeds of estimated / true std within 10% for every marker, and within 25% for the
+    drift of every coordinate but the slow ones (lumbar and subtalar, 0.002 rad per frame), left
+    out here because they fail the acceptance: in the 20-seed x 200-frame study
+    (``bench/bench_noise.py --study 20 --study-model gait_calibrated``, docs/noise.md) their
+    median ratio is up to 1.30 (weakly determined: their increments are far below the marker
+    noise)."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "bench"))
+    import bench_noise as bn
+
+    imp = bn.gait_model()
+    v_ratio, r_ratio = [], []
+    for seed in range(2):
+        m, sim, drift, ss, pr = bn.synthetic("gait_calibrated", 100, seed, imp=imp)
+        est = _quiet(estimate_noise, m, sim.Y, pr, uncertainty="none")
+        assert est.converged
+        assert np.all(np.diff(est.log_likelihood) >= 0)
+        p = est.result.problem.p_idx
+        assert p.size == 21
+        v_ratio.append(np.array([est.sensor_std[n] for n in m.sensor_names()]) / ss)
+        r_ratio.append(np.array([est.drift_std[m.state_names[i]] for i in p]) / drift[p])
+    v_med = np.median(np.array(v_ratio), axis=0)
+    r_med = np.median(np.array(r_ratio), axis=0)
+    assert np.all(np.abs(v_med - 1) < 0.10), v_med
+    slow = np.array([m.state_names[i].startswith(("torso.lumbar", "calcn")) for i in p])
+    fast = ~slow  # pelvis (2 mm, 0.005 rad), hips, knees (0.02 rad), ankles (0.01 rad)
+    assert fast.sum() == 16 and np.all(drift[p][slow] == 0.002)
+    assert np.all(np.abs(r_med[fast] - 1) < 0.25), r_med
