@@ -42,13 +42,15 @@ so an M-step that would lower it is halved in log-variance (``θ ← θ^{1-α} �
 decreases; ``NoiseEstimate.info["halvings"]`` says how often the safeguard acted.
 
 **Outliers.** With the smoother's :class:`~mocap_graph.graph.smoother.OutlierRejection`
-(default), the samples it flags at the starting noise are treated as missing data during EM (so
-they never inflate ``V``), and the same set is left out of the final smoother at the estimated
-noise (``result.outliers``): the gate is not tested again at the estimated noise. (Re-testing
-it, ``outlier_rounds`` > 1, runs EM again on each new set; on the hand recording the gate at
-the estimated, smaller noise flagged fast motion the Brownian prior does not follow as
-outliers, and the withheld-marker error rose: docs/noise.md, 'Outliers'.) The likelihood of a
-new data set is a new series, recorded in ``info["round"]``.
+(default), the samples the smoother flags at the starting noise are treated as missing data
+during EM (``info["em_outliers"]``; so they never inflate ``V``). After EM the gate
+(:func:`~mocap_graph.graph.smoother.detect_outliers`) is tested once at the estimated noise and
+EM's answer, and the samples failing it are left out of the final smoother
+(``result.outliers``, ``info["outliers"]``), which runs without outlier rounds of its own: the
+smoother's rounds at the estimated, smaller noise flagged fast motion that the Brownian prior
+does not follow and the withheld-marker error rose (docs/noise.md, 'Outliers'). With
+``outlier_rounds`` > 1 EM runs again on a changed set; the likelihood of a new data set is a
+new series, recorded in ``info["round"]``.
 
 **Uncertainty** of the estimated standard deviations (``uncertainty="curvature"``): the
 observed information in ``u = log σ`` is the negative Hessian of ``log p(Y | θ)``; its gradient
@@ -370,9 +372,10 @@ def estimate_noise(model: KinematicModel, Ys, priors: Priors, *, per: str = "sen
     ``log p(Y)`` per observed residual row; ``config``: the smoother's options (its
     ``outliers`` rule decides the samples left out of the V update; ``robust`` losses are not
     used during EM); ``uncertainty``: ``"curvature"`` (one extra E-step per parameter) or
-    ``"none"``; ``max_halvings``: of the safeguarded M-step; ``outlier_rounds`` (1: the set
-    flagged at the starting noise is kept): with more, the gate is re-tested at the estimated
-    noise and EM runs again on a changed set, at most this many times; ``accelerate``: SQUAREM extrapolation
+    ``"none"``; ``max_halvings``: of the safeguarded M-step; ``outlier_rounds`` (1: EM runs once,
+    without the samples flagged at the starting noise; the gate re-tested at the estimated noise
+    decides only the final smoother's set): with more, EM runs again on a changed set, at most
+    this many times; ``accelerate``: SQUAREM extrapolation
     (every accepted point still raises ``log p(Y)``; False is plain EM). Returns a :class:`NoiseEstimate`.
     """
     _check_options(per, drift, max_iterations, tol, uncertainty, outlier_rounds)
@@ -414,7 +417,9 @@ def estimate_noise(model: KinematicModel, Ys, priors: Priors, *, per: str = "sen
     stalled = False
     st: _Stats | None = None
     round_log: list[dict] = []
+    em_masks = masks
     for rnd in range(outlier_rounds):
+        em_masks = masks  # the set this round of EM leaves out
         Y_use = _mask_outliers(model, Ys, masks)
         t0 = time.perf_counter()
         res, st = solve(th, Y_use, X_cur)
@@ -514,7 +519,7 @@ def estimate_noise(model: KinematicModel, Ys, priors: Priors, *, per: str = "sen
             break
         masks = new
     else:
-        if cfg.outliers is not None:
+        if cfg.outliers is not None and outlier_rounds > 1:
             notes.append(f"the outlier set was still changing after {outlier_rounds} EM rounds")
     t_em = time.perf_counter() - t_start
     em_esteps = n_estep[0]
@@ -531,7 +536,7 @@ def estimate_noise(model: KinematicModel, Ys, priors: Priors, *, per: str = "sen
     P = len(lay.v_rows) + len(lay.r_groups)
     se_u = np.full(P, np.nan)
     if uncertainty == "curvature":
-        Y_use = _mask_outliers(model, Ys, masks)
+        Y_use = _mask_outliers(model, Ys, em_masks)
         g0 = lay.gradient(st, th)
         Hm = np.zeros((P, P))
         for j in range(P):
@@ -573,15 +578,18 @@ def estimate_noise(model: KinematicModel, Ys, priors: Priors, *, per: str = "sen
         per_sensor = np.sum([mk.sum(axis=0) for mk in masks], axis=0)
         snames_ = model.sensor_names()
         worst = ", ".join(f"{snames_[s]} ({int(per_sensor[s])})" for s in np.argsort(-per_sensor)[:3] if per_sensor[s])
-        notes.append(f"{n_out} sensor samples flagged as outliers at the starting noise were left out of "
-                     f"the noise estimate and of the result (most: {worst}); see NoiseEstimate.result.outliers")
+        n_em = int(sum(mk.sum() for mk in em_masks))
+        notes.append(f"{n_out} sensor samples failed the outlier gate at the estimated noise and were left out "
+                     f"of the result (most: {worst}; NoiseEstimate.result.outliers); {n_em} flagged before "
+                     "were left out of the noise estimate")
     notes += final.warnings
     if cfg.warn:
         for msg in notes:
             warnings.warn(msg, MocapGraphWarning, stacklevel=2)
     info = {"round": rounds, "halvings": halvings, "steps": steps, "seconds": seconds, "em_seconds": t_em,
             "e_steps": em_esteps,
-            "stalled": stalled, "outliers": masks, "n_observed_rows": n_obs, "rounds": round_log}
+            "stalled": stalled, "outliers": masks, "em_outliers": em_masks, "n_observed_rows": n_obs,
+            "rounds": round_log}
     return NoiseEstimate(sensor_std, drift_std, sensor_se, drift_se, uncertainty, est_priors, history,
                          final, standardized, converged, notes, info)
 
