@@ -43,6 +43,7 @@ from typing import Any
 import numpy as np
 from numba import njit
 
+from ._signals import _DeferredInterrupt
 from ._threads import single_threaded_blas
 from .errors import DataShapeError, ModelError, OptionError
 from .kinematics import check_rotations, column_map, kernel_arrays
@@ -444,74 +445,6 @@ CHUNK_SECONDS = 0.1
 #: Frames of the first chunk (then sized by the time the previous chunk took).
 _FIRST_CHUNK = 8
 _MAX_CHUNK = 20000
-
-
-class _DeferredInterrupt:
-    """Ctrl-C while compiled code runs, delivered between chunks.
-
-    A SIGINT that Python's own handler turns into ``KeyboardInterrupt`` while a numba function
-    holds the interpreter can surface inside the compiled call (``SystemError: CPUDispatcher
-    ... returned a result with an exception set``) or be lost. Inside this context the Python
-    handler of SIGINT only records the signal; :meth:`check` (called between chunks) and the
-    exit put the previous handler back and raise the signal again, so the caller's handler
-    (normally ``KeyboardInterrupt``) runs in plain Python. Outside the main thread (where
-    handlers cannot be set) or when SIGINT is ignored or left to the OS, nothing changes.
-
-    ``immediate=True`` (around numba's compiler, which is Python code): the previous handler
-    runs at once, as without this context, but a ``KeyboardInterrupt`` it raises that gets
-    swallowed (the compiler's LLVM callbacks print "Exception ignored" and go on) is raised
-    again on leaving the context, so Ctrl-C is never lost."""
-
-    def __init__(self, immediate: bool = False) -> None:
-        self.pending = False
-        self.immediate = immediate
-        self._old: Any = None
-        self._active = False
-
-    def _install(self) -> None:
-        import signal
-        import threading
-
-        if threading.current_thread() is not threading.main_thread():
-            return
-        old = signal.getsignal(signal.SIGINT)
-        if not callable(old):  # SIG_IGN, SIG_DFL or set outside Python: nothing to defer
-            return
-        self._old = old
-        signal.signal(signal.SIGINT, self._handler)
-        self._active = True
-
-    def _handler(self, signum, frame) -> None:
-        self.pending = True
-        if self.immediate and self._old is not None:
-            self._old(signum, frame)  # KeyboardInterrupt, normally (then pending stays set)
-            self.pending = False  # a handler that returned: delivered
-
-    def _restore(self) -> None:
-        import signal
-
-        if self._active:
-            signal.signal(signal.SIGINT, self._old)
-            self._active = False
-
-    def check(self) -> None:
-        """Deliver a recorded SIGINT to the previous handler (raises ``KeyboardInterrupt``)."""
-        if self.pending:
-            import signal
-
-            self.pending = False
-            self._restore()
-            signal.raise_signal(signal.SIGINT)
-            self._install()  # a handler that did not raise: keep deferring
-
-    def __enter__(self) -> _DeferredInterrupt:
-        self._install()
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self._restore()
-        if exc[0] is None:
-            self.check()
 
 
 def _run_kernel(Y, x0, S0, block, args):

@@ -152,7 +152,11 @@ def rotation_triplets(entries, starts) -> np.ndarray:
 
 def state_retract(x, delta, rot) -> np.ndarray:
     """``x ⊕ δ`` (..., n): ``x + δ`` outside the rotation triplets at positions ``rot``,
-    ``Log(Exp(v) Exp(δ_v))`` on them."""
+    ``Log(Exp(v) Exp(δ_v))`` on them. One vector goes through the compiled kernel (the graph
+    solvers call this per frame: NumPy's per-call overhead on 3-vectors was most of the
+    incremental solver's time)."""
+    if np.ndim(x) == 1 and np.shape(x) == np.shape(delta):
+        return _nb_state_retract(np.array(x, float), np.array(delta, float), np.array(rot, dtype=np.int64))
     out = np.asarray(x, float) + np.asarray(delta, float)
     for i in np.asarray(rot, dtype=np.int64):
         out[..., i:i + 3] = retract(np.asarray(x)[..., i:i + 3], np.asarray(delta)[..., i:i + 3])
@@ -161,7 +165,9 @@ def state_retract(x, delta, rot) -> np.ndarray:
 
 def state_minus(x, x_ref, rot) -> np.ndarray:
     """``x ⊖ x_ref`` (..., n): ``x - x_ref`` outside the rotation triplets, ``Log(Exp(v_ref)ᵀ Exp(v))``
-    on them."""
+    on them (one vector: the compiled kernel, as :func:`state_retract`)."""
+    if np.ndim(x) == 1 and np.shape(x) == np.shape(x_ref):
+        return _nb_state_minus(np.array(x, float), np.array(x_ref, float), np.array(rot, dtype=np.int64))
     x = np.asarray(x, float)
     x_ref = np.asarray(x_ref, float)
     out = x - x_ref
@@ -173,7 +179,10 @@ def state_minus(x, x_ref, rot) -> np.ndarray:
 def state_minus_jacobians(d, rot) -> tuple[np.ndarray, np.ndarray]:
     """``(∂d/∂δ, ∂d/∂ε)`` (..., n, n) of ``d = x ⊖ x_ref`` with respect to the local perturbations
     of ``x`` and ``x_ref``: ``I`` and ``-I`` outside the triplets, ``J_r⁻¹(d_v)`` and
-    ``-J_r⁻¹(d_v)ᵀ`` on them."""
+    ``-J_r⁻¹(d_v)ᵀ`` on them (one vector: the compiled kernel, as :func:`state_retract`)."""
+    if np.ndim(d) == 1:
+        Dx = _nb_minus_jacobian(np.array(d, float), np.array(rot, dtype=np.int64))
+        return Dx, -Dx.T
     d = np.asarray(d, float)
     n = d.shape[-1]
     Dx = np.broadcast_to(np.eye(n), d.shape[:-1] + (n, n)).copy()

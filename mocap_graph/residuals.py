@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 from numba import njit
 
+from ._signals import call_kernel
 from .errors import DataShapeError
 from .kinematics import _forward, _qmul, kernel_arrays
 from .model import KinematicModel
@@ -158,15 +159,16 @@ def batch_residuals(k: Any, Y: np.ndarray, X: np.ndarray, jacobian: bool,
     """:func:`_residual_batch` with the kernel arrays ``k`` (:func:`kernel_arrays`): ``(r (T, nR),
     pred (T, nY), J (T, nR, nC))``, J in the columns ``columns = (col_of, col_end)`` of
     :func:`.kinematics.column_map` (default: all nX), (T, nR, 0) without ``jacobian``. ``Y``,
-    ``X`` must be C-contiguous float64 (other layouts would be other compiled versions)."""
+    ``X`` must be C-contiguous float64 (other layouts would be other compiled versions).
+    Ctrl-C during the call is raised once it returns (:func:`._signals.call_kernel`)."""
     if columns is None:
         col_of, col_end = np.arange(X.shape[1], dtype=np.int64), k.x_end
     else:
         col_of, col_end = columns
-    return _residual_batch(Y, X, k.parent, k.joint, k.axis, k.x_start, k.x_end, k.coupling,
-                           k.coupling_table, k.sensor_segments, k.sensor_type, k.y_start, k.r_start,
-                           k.nR, np.ascontiguousarray(col_of, dtype=np.int64),
-                           np.ascontiguousarray(col_end, dtype=np.int64), bool(jacobian))
+    return call_kernel(_residual_batch, Y, X, k.parent, k.joint, k.axis, k.x_start, k.x_end,
+                       k.coupling, k.coupling_table, k.sensor_segments, k.sensor_type, k.y_start,
+                       k.r_start, k.nR, np.ascontiguousarray(col_of, dtype=np.int64),
+                       np.ascontiguousarray(col_end, dtype=np.int64), bool(jacobian))
 
 
 @dataclass(frozen=True)

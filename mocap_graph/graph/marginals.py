@@ -131,7 +131,10 @@ def _back_substitute(R, S, U, d, dW):
 
 def back_substitute(chain: ConditionalChain, dW: np.ndarray) -> np.ndarray:
     """δX (T, n) of a chain given the constants' step δW (nW,)."""
-    return _back_substitute(chain.R, chain.S, chain.U, chain.d, np.ascontiguousarray(dW, dtype=float))
+    from .._signals import _DeferredInterrupt
+
+    with _DeferredInterrupt():  # Ctrl-C raised when the compiled call returns
+        return _back_substitute(chain.R, chain.S, chain.U, chain.d, np.ascontiguousarray(dW, dtype=float))
 
 
 def _upper_inverse(R: np.ndarray) -> np.ndarray:
