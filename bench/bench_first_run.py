@@ -42,6 +42,7 @@ def main(argv=None) -> list[dict]:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--before", default=None, metavar="REV", help="also time the package at this git revision")
     ap.add_argument("--out", default=str(ROOT / "bench" / "results" / "first_run.json"))
+    ap.add_argument("--rounds", type=int, default=1, help="cold runs per tree, interleaved (default 1)")
     args = ap.parse_args(argv)
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -52,10 +53,16 @@ def main(argv=None) -> list[dict]:
             subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "-q", "--detach", str(wt), args.before], check=True)
             trees.insert(0, (f"before ({args.before})", str(wt)))
         try:
+            # cold runs of the trees interleaved, round after round (a shared machine's load
+            # drifts: interleaving gives each tree the same share of it), then one warm run each
+            caches = {}
+            for rnd in range(args.rounds):
+                for label, path in trees:
+                    cache = tmp_p / f"cache-{rnd}-{len(rows)}"
+                    caches[label] = cache
+                    rows.append(dict(_one(label, path, cache, tmp_p / f"cold{len(rows)}.png"), cache="empty"))
             for label, path in trees:
-                cache = tmp_p / f"cache-{len(rows)}"
-                rows.append(dict(_one(label, path, cache, tmp_p / f"cold{len(rows)}.png"), cache="empty"))
-                rows.append(dict(_one(label, path, cache, tmp_p / f"warm{len(rows)}.png"), cache="warm"))
+                rows.append(dict(_one(label, path, caches[label], tmp_p / f"warm{len(rows)}.png"), cache="warm"))
         finally:
             if args.before:
                 subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(tmp_p / "before")], check=False)

@@ -134,7 +134,7 @@ def _warm_up(model, Y, priors) -> None:
     from ._jit import kernels_cached
 
     if not kernels_cached():
-        _progress("first run: compiling the numba kernels (about a minute on 2 cores; cached for later runs) ...")
+        _progress("first run: compiling the numba kernels (about 1.5 minutes on 2 cores; cached for later runs) ...")
     Yw = Y[:3]
     with warnings.catch_warnings():  # three frames fit nothing well: the real runs warn
         warnings.simplefilter("ignore", mg.MocapGraphWarning)
