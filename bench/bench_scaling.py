@@ -244,12 +244,9 @@ def opensim_ik_on_ours(sf, osr: dict) -> dict:
     tmp = Path(osr["dir"])
     out = export_scaled_osim(sf, tmp / "ours_scaled.osim")
     imp = sf.scaled.imp
-    ti = [i for i, t in enumerate(sf.result.trials) if not t.static][0]
+    ti, names, Q = sf.coordinates()
     tr = sf.result.trials[ti]
     X = sf.scaled.model.apply_couplings(np.asarray(tr.estimate.X, float))
-    names, Q = imp.state_to_coordinates(X)
-    free = [j for j, n in enumerate(names) if not imp.coordinate(n).locked]
-    names, Q = [names[j] for j in free], Q[:, free]
     scored = [j for j, n in enumerate(names) if imp.coordinate(n).rotational and "mtp" not in n]
     labels = list(tr.data.labels)
     P = tr.data.positions()

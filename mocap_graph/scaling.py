@@ -382,6 +382,17 @@ class ScaleFit:
         x[m.constant_indices] = self.result.W
         return m.apply_couplings(x)
 
+    def coordinates(self) -> tuple[int, list[str], np.ndarray]:
+        """The first movement trial's estimated motion as OpenSim coordinates: ``(trial index,
+        names of the unlocked coordinates, values (T, n))``, rotations in radians, translations
+        in the model's length unit, coupled coordinates from their functions."""
+        imp = self.scaled.imp
+        ti = [i for i, t in enumerate(self.result.trials) if not t.static][0]
+        X = self.scaled.model.apply_couplings(np.asarray(self.result.trials[ti].estimate.X, float))
+        names, Q = imp.state_to_coordinates(X)
+        free = [j for j, n in enumerate(names) if not imp.coordinate(n).locked]
+        return ti, [names[j] for j in free], Q[:, free]
+
     def marker_offsets(self) -> dict[str, np.ndarray]:
         """marker -> ``δ = m - s ⊙ m0`` (3,) in the model's length unit."""
         x = self.state()

@@ -427,12 +427,9 @@ def test_opensim_ik_on_exported_scaled_model_reproduces_our_angles(opensim_run, 
     sf, _, _ = real_fit
     imp = sf.scaled.imp
     out = export_scaled_osim(sf, tmp_path / "scaled.osim")
-    ti = [i for i, t in enumerate(sf.result.trials) if not t.static][0]
+    ti, names, Q = sf.coordinates()
     tr = sf.result.trials[ti]
     X = sf.scaled.model.apply_couplings(np.asarray(tr.estimate.X, float))
-    names, Q = imp.state_to_coordinates(X)
-    free = [j for j, n in enumerate(names) if not imp.coordinate(n).locked]
-    names, Q = [names[j] for j in free], Q[:, free]
     scored = [j for j, n in enumerate(names) if imp.coordinate(n).rotational and "mtp" not in n]
     assert len(scored) >= 18
     # the samples our smoother used: its outliers missing
