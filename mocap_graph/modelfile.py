@@ -75,7 +75,8 @@ from typing import Any
 import numpy as np
 
 from .errors import FileFormatError, ModelError
-from .model import JOINT_SIZE, Category, JointType, KinematicModel, Segment, SensorType
+from .model import (JOINT_SIZE, Category, Coupling, JointType, KinematicModel, PiecewisePolynomial, Segment,
+                    SensorType)
 from .priors import Priors, physical_priors
 
 if sys.version_info >= (3, 11):
@@ -83,7 +84,7 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover - Python 3.10 uses the backport (a dependency there)
     import tomli as tomllib
 
-__all__ = ["FORMAT_VERSION", "JOINT_KINDS", "UNITS", "ModelBuilder", "ModelFile", "load_model_file",
+__all__ = ["COUPLING_FUNCTIONS", "FORMAT_VERSION", "JOINT_KINDS", "UNITS", "ModelBuilder", "ModelFile", "load_model_file",
            "write_model_file"]
 
 #: The version a file may state with ``format_version`` (the loader rejects any other).
@@ -98,14 +99,18 @@ _SENSORS = {"position": SensorType.POSITION, "quaternion": SensorType.QUATERNION
             "goniometer": SensorType.GONIOMETER}
 _CATEGORIES = {"time-varying": Category.TIME_VARYING, "constant": Category.CONSTANT}
 _TOP_KEYS = ("format_version", "units", "root", "up_axis", "name", "description", "body", "marker",
-             "orientation_sensor", "goniometer")
+             "orientation_sensor", "goniometer", "coupling")
 _PARAM_KEYS = ("initial", "prior_std", "known")
 _SECTION_KEYS = {
     "body": ("name", "parent", "joint", "axis", "axes", "category", "sensor") + _PARAM_KEYS,
     "marker": ("name", "body") + _PARAM_KEYS,
     "orientation_sensor": ("name", "body") + _PARAM_KEYS,
     "goniometer": ("body",),
+    "coupling": ("dependent", "independent", "linear", "polynomial", "piecewise_linear", "spline",
+                 "pieces", "in_scale", "in_offset", "out_scale", "out_offset", "label"),
 }
+#: The function keys of a ``[[coupling]]`` (exactly one per coupling).
+COUPLING_FUNCTIONS = ("linear", "polynomial", "piecewise_linear", "spline", "pieces")
 
 
 # --------------------------------------------------------------------------- the result
@@ -154,7 +159,8 @@ class _EntryError(Exception):
 def _entry_label(section: str | None, index: int | None, data: dict | None) -> str:
     if section is None:
         return "model"
-    name = (data or {}).get("name", (data or {}).get("body"))
+    d = data or {}
+    name = d.get("name", d.get("body", d.get("dependent")))
     label = f"[[{section}]] #{(index or 0) + 1}"
     return f"{label} {name!r}" if isinstance(name, str) else label
 
@@ -264,6 +270,24 @@ class ModelBuilder:
     def goniometer(self, body: str) -> ModelBuilder:
         """A goniometer measuring the angle of the hinge body ``body``."""
         return self._add("goniometer", dict(body=body))
+
+    def couple(self, dependent: str, independent: str, *, linear=None, polynomial=None,
+               piecewise_linear=None, spline=None, pieces=None, in_scale=None, in_offset=None,
+               out_scale=None, out_offset=None, label=None) -> ModelBuilder:
+        """State entry ``dependent`` (a state name, e.g. ``"knee.length.y"``) as a function of
+        entry ``independent``: ``x_d = out_scale · f(in_scale · x_i + in_offset) + out_offset``
+        with ``f`` given by exactly one of ``linear=[slope, intercept]``,
+        ``polynomial=[c0, c1, ...]`` (ascending powers), ``piecewise_linear={"x": [...], "y": [...]}``,
+        ``spline={"x": [...], "y": [...]}`` (OpenSim's SimmSpline) or ``pieces`` (a
+        :class:`~mocap_graph.model.PiecewisePolynomial` or ``{"lo", "ref", "coef"}``);
+        docs/model-format.md, 'Coupled entries in model files'."""
+        if isinstance(pieces, PiecewisePolynomial):
+            pieces = _pieces_dict(pieces)
+        return self._add("coupling", dict(dependent=dependent, independent=independent, linear=linear,
+                                          polynomial=polynomial, piecewise_linear=piecewise_linear,
+                                          spline=spline, pieces=pieces, in_scale=in_scale,
+                                          in_offset=in_offset, out_scale=out_scale,
+                                          out_offset=out_offset, label=label))
 
     def build(self) -> ModelFile:
         try:
@@ -388,7 +412,7 @@ def _compile(top: dict[str, Any], entries: list[_Entry], source: str) -> ModelFi
     # names: unique among the root, bodies, markers and orientation sensors
     owner: dict[str, _Entry | None] = {root: None}
     for e in entries:
-        if e.section == "goniometer":
+        if e.section in ("goniometer", "coupling"):
             continue
         nm = _string(e, "name")
         assert nm is not None
@@ -470,9 +494,126 @@ def _compile(top: dict[str, Any], entries: list[_Entry], source: str) -> ModelFi
     known = np.array([v for p in pieces for v in p.known], bool)
     assert x_init.size == model.nX
     model = model.with_known(np.flatnonzero(known).tolist())
+    model = _couple(model, [e for e in entries if e.section == "coupling"])
     for a in (x_init, x_std):
         a.setflags(write=False)
     return ModelFile(model, x_init, x_std, str(units), source, up)
+
+
+def _numbers(e: _Entry, key: str, value, what: str, min_len: int = 1) -> np.ndarray:
+    """A finite (n,) float array from a list of numbers (n >= min_len)."""
+    if isinstance(value, np.ndarray):
+        value = value.tolist()
+    if not (isinstance(value, (list, tuple)) and len(value) >= min_len
+            and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)):
+        raise _EntryError(e.section, e.index, key, f"{what} must be a list of at least {min_len} number(s), "
+                          f"got {value!r}"[:300])
+    a = np.array(value, float)
+    if not np.all(np.isfinite(a)):
+        raise _EntryError(e.section, e.index, key, f"{what} must be finite, got {list(value)}"[:300])
+    return a
+
+
+def _xy(e: _Entry, key: str) -> tuple[np.ndarray, np.ndarray]:
+    v = e.data[key]
+    if not (isinstance(v, dict) and set(v) == {"x", "y"}):
+        raise _EntryError(e.section, e.index, key, f"{key!r} must be a table {{x = [...], y = [...]}}, got {v!r}"[:300])
+    x = _numbers(e, key, v["x"], f"{key}.x")
+    y = _numbers(e, key, v["y"], f"{key}.y")
+    if x.size != y.size:
+        raise _EntryError(e.section, e.index, key, f"{key}: x and y must have the same length, got "
+                          f"{x.size} and {y.size}")
+    if np.any(np.diff(x) <= 0):
+        raise _EntryError(e.section, e.index, key, f"{key}: x must increase strictly, got {x.tolist()}"[:300])
+    return x, y
+
+
+def _pieces_dict(f: PiecewisePolynomial) -> dict[str, Any]:
+    return {"lo": f.lo.tolist(), "ref": f.ref.tolist(), "coef": f.coef.tolist()}
+
+
+def _coupling_function(e: _Entry) -> PiecewisePolynomial:
+    """The :class:`PiecewisePolynomial` of a ``[[coupling]]`` (exactly one function key); the
+    tables use the OpenSim importer's constructors (SimmSpline, PiecewiseLinearFunction)."""
+    from .io.opensim import _piecewise_linear, _simm_spline
+
+    given = [k for k in COUPLING_FUNCTIONS if k in e.data]
+    if len(given) != 1:
+        what = "none is given" if not given else f"got {len(given)}: {', '.join(given)}"
+        raise _EntryError(e.section, e.index, given[1] if len(given) > 1 else None,
+                          f"a coupling needs exactly one function ({', '.join(COUPLING_FUNCTIONS)}); {what}")
+    key = given[0]
+    v = e.data[key]
+    try:
+        if key == "linear":
+            c = _numbers(e, key, v, "linear = [slope, intercept]", 2)
+            if c.size != 2:
+                raise _EntryError(e.section, e.index, key, f"linear = [slope, intercept] needs 2 numbers, got {c.size}")
+            return PiecewisePolynomial(np.array([-np.inf]), np.zeros(1), c[::-1])
+        if key == "polynomial":
+            c = _numbers(e, key, v, "polynomial = [c0, c1, ...]")
+            return PiecewisePolynomial(np.array([-np.inf]), np.zeros(1), c)
+        if key in ("piecewise_linear", "spline"):
+            x, y = _xy(e, key)
+            return _piecewise_linear(x, y) if key == "piecewise_linear" else _simm_spline(x, y)
+        if not (isinstance(v, dict) and set(v) == {"lo", "ref", "coef"}):
+            raise _EntryError(e.section, e.index, key, f"'pieces' must be a table {{lo = [...], ref = [...], "
+                              f"coef = [[...], ...]}}, got {v!r}"[:300])
+        return PiecewisePolynomial(v["lo"], v["ref"], v["coef"])
+    except (ModelError, ValueError, TypeError) as exc:
+        raise _EntryError(e.section, e.index, key, f"{key}: {exc}") from None
+
+
+def _couple(model: KinematicModel, entries: list[_Entry]) -> KinematicModel:
+    """``model.with_couplings`` of the ``[[coupling]]`` entries; its errors are wrapped so they
+    name the entry (and its line)."""
+    if not entries:
+        return model
+    names = model.state_names
+    seg_of = np.repeat(np.arange(model.n_segments), model.x_size)
+    scalar = (JointType.SLIDE, JointType.HINGE, JointType.TRANSLATION)
+    cs: list[Coupling] = []
+    for e in entries:
+        ends = []
+        for key in ("dependent", "independent"):
+            nm = _string(e, key)
+            assert nm is not None
+            if nm not in names:
+                close = difflib.get_close_matches(nm, list(names), n=1)
+                hint = f" (did you mean {close[0]!r}?)" if close else ""
+                raise _EntryError(e.section, e.index, key, f"{key} {nm!r} is not a state entry of the model{hint}; "
+                                  f"entries are named like {', '.join(map(repr, names[:3]))}")
+            s = int(seg_of[names.index(nm)])
+            if model.joint[s] not in scalar:
+                raise _EntryError(e.section, e.index, key, f"{key} {nm!r} is a parameter of a "
+                                  f"{JointType(int(model.joint[s])).name.lower()} segment; only scalar joint "
+                                  "parameters (slide, hinge, translation components) can be coupled")
+            ends.append(nm)
+        f = _coupling_function(e)
+        affine = {}
+        for key, default in (("in_scale", 1.0), ("in_offset", 0.0), ("out_scale", 1.0), ("out_offset", 0.0)):
+            v = e.data.get(key, default)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise _EntryError(e.section, e.index, key, f"{key!r} must be a finite number, got {v!r}")
+            affine[key] = float(v)
+        label = e.data.get("label", "")
+        if not isinstance(label, str):
+            raise _EntryError(e.section, e.index, "label", f"'label' must be a string, got {label!r}")
+        cs.append(Coupling(ends[0], ends[1], f, label=label, **affine))
+    try:
+        return model.with_couplings(cs)
+    except ModelError as exc:
+        msg = str(exc)
+        m = re.match(r"coupling (\d+)", msg)
+        if m:
+            k = int(m.group(1))
+        else:  # a cycle, named by one of its dependent entries
+            m = re.search(r"cycle through '([^']*)'", msg)
+            k = next((i for i, c in enumerate(cs) if m and c.dependent == m.group(1)), 0)
+        # with_couplings counts from 0 in its own list (the file's order): name the file's entries
+        msg = re.sub(r"^coupling \d+( \([^)]*\))?: ", "", msg)
+        msg = re.sub(r"coupling (\d+)", lambda g: f"[[coupling]] #{int(g.group(1)) + 1}", msg)
+        raise _EntryError(entries[k].section, entries[k].index, "dependent", msg) from None
 
 
 def _check_cycles(bodies: list[_Entry], parents: dict[str, str], root: str, by_name: dict) -> None:
@@ -803,6 +944,23 @@ def model_file_text(model: KinematicModel, *, x0=None, prior_std=None, units: st
             lines.append(f"prior_std = {_fmt_value(float(ss[0]) if n == 1 else ss.tolist())}")
         if ks.any():
             lines.append(f"known = {_fmt_value(True if ks.all() else [bool(v) for v in ks])}")
+        lines.append("")
+    names = model.state_names
+    for c in model.couplings:
+        f = c.function
+        lines += ["[[coupling]]", f"dependent = {_fmt_value(names[int(c.dependent)])}",
+                  f"independent = {_fmt_value(names[int(c.independent)])}"]
+        if f.lo.size == 1 and f.lo[0] == -np.inf and f.ref[0] == 0.0:
+            lines.append(f"polynomial = {_fmt_value(f.coef[0].tolist())}")
+        else:
+            lines.append(f"pieces = {{ lo = {_fmt_value(f.lo.tolist())}, ref = {_fmt_value(f.ref.tolist())}, "
+                         f"coef = {_fmt_value(f.coef.tolist())} }}")
+        for key, default in (("in_scale", 1.0), ("in_offset", 0.0), ("out_scale", 1.0), ("out_offset", 0.0)):
+            v = float(getattr(c, key))
+            if v != default:
+                lines.append(f"{key} = {_fmt_value(v)}")
+        if c.label:
+            lines.append(f"label = {_fmt_value(c.label)}")
         lines.append("")
     assert all(JOINT_SIZE[JointType(int(model.joint[k]))] == model.x_size[k] for k in range(1, model.n_segments))
     return "\n".join(lines)

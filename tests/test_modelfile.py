@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 from test_observability_oracle import segment_matrices
@@ -19,8 +19,9 @@ from test_observability_oracle import segment_matrices
 from mocap_graph import models
 from mocap_graph.errors import FileFormatError, ModelError
 from mocap_graph.kinematics import forward_kinematics
-from mocap_graph.model import KinematicModel
-from mocap_graph.modelfile import ModelBuilder, load_model_file, model_file_text, write_model_file
+from mocap_graph.io.opensim import _piecewise_linear, _simm_spline
+from mocap_graph.model import Coupling, KinematicModel, PiecewisePolynomial
+from mocap_graph.modelfile import ModelBuilder, ModelFile, load_model_file, model_file_text, write_model_file
 from mocap_graph.simulate import three_link_arm
 
 DOCS = Path(__file__).resolve().parents[1] / "docs" / "model-format.md"
@@ -411,18 +412,43 @@ def builder_models(draw):
 
 
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
-@given(builder_models())
-def test_round_trip_of_random_builder_models(builder):
-    """Any model the format describes (dummy segments, known entries, values) writes and reads
-    back to the same segment matrix, names, known entries, x0 and prior std."""
+@given(builder_models(), st.data())
+def test_round_trip_of_random_builder_models(builder, data):
+    """Any model the format describes (dummy segments, known entries, values, couplings of
+    random scalar entries with random functions) writes and reads back to the same segment
+    matrix, names, known entries, x0, prior std and couplings (exactly)."""
     try:
         mf = builder.build()
     except ModelError as exc:  # a goniometer drawn on a hinge that already has a sensor
         assert "already carries" in str(exc)
         return
+    m = mf.model
+    seg_of = np.repeat(np.arange(m.n_segments), m.x_size)
+    scalar = [i for i in range(m.nX) if m.joint[seg_of[i]] in (1, 2, 3)]
+    deps = [i for i in scalar if m.sensor[seg_of[i]] != 3]
+    if len(scalar) >= 2 and deps:
+        chosen = data.draw(st.lists(st.sampled_from(deps), min_size=1, max_size=3, unique=True))
+        free = [i for i in scalar if i not in chosen]
+        if free:
+            num = st.floats(-3, 3, allow_nan=False)
+            cs = []
+            for d in chosen:
+                xs = sorted({k / 4 for k in data.draw(st.lists(st.integers(-12, 12), min_size=2, max_size=6))})
+                ys = data.draw(st.lists(num, min_size=len(xs), max_size=len(xs)))
+                f = data.draw(st.sampled_from([PiecewisePolynomial.polynomial(ys), _piecewise_linear(np.array(xs), np.array(ys))]
+                                              + ([_simm_spline(np.array(xs), np.array(ys))] if len(xs) > 1 else [])))
+                cs.append(Coupling(m.state_names[d], m.state_names[data.draw(st.sampled_from(free))], f,
+                                   *data.draw(st.lists(num, min_size=4, max_size=4)), label=data.draw(st.sampled_from(["", "a \"b\""]))))
+            m = m.with_couplings(cs)
+    event(f"couplings: {len(m.couplings)}")
     with tempfile.TemporaryDirectory() as d:
-        back = load_model_file(write_model_file(mf.model, Path(d) / "m.toml", x0=mf.x0,
+        back = load_model_file(write_model_file(m, Path(d) / "m.toml", x0=mf.x0,
                                                 prior_std=mf.prior_std, units=mf.units))
+    if m.couplings:
+        _same_couplings(back.model, m)
+        _same_kinematics(back.model, m)
+    assert not back.model.couplings or m.couplings
+    mf = ModelFile(m, mf.x0, mf.prior_std, mf.units, mf.source)
     np.testing.assert_array_equal(back.model.to_segment_matrix(), mf.model.to_segment_matrix())
     assert back.model.names == mf.model.names and back.model.state_names == mf.model.state_names
     np.testing.assert_array_equal(back.model.known, mf.model.known)
@@ -433,8 +459,8 @@ def test_round_trip_of_random_builder_models(builder):
 
 @pytest.mark.parametrize("rel", ["opensim_gait2354/subject01_simbody.osim", "upper_limb/wu.osim"])
 def test_round_trip_of_imported_opensim_models(rel, data_dir, tmp_path):
-    """The real models the OpenSim importer builds (84 and 73 segments, dotted dummy names)
-    write and read back exactly, values included."""
+    """The real models the OpenSim importer builds (84 and 73 segments, dotted dummy names,
+    the knee's spline couplings) write and read back exactly, values and couplings included."""
     from mocap_graph.io.opensim import import_osim
 
     imp = import_osim(data_dir / rel)
@@ -442,3 +468,150 @@ def test_round_trip_of_imported_opensim_models(rel, data_dir, tmp_path):
     np.testing.assert_array_equal(back.model.to_segment_matrix(), imp.model.to_segment_matrix())
     assert back.model.names == imp.model.names and back.model.state_names == imp.model.state_names
     np.testing.assert_array_equal(back.x0, imp.x0)
+    assert bool(imp.model.couplings) == ("gait2354" in rel)  # the knee's splines; wu.osim has none
+    if imp.model.couplings:
+        _same_couplings(back.model, imp.model)
+    _same_kinematics(back.model, imp.model)
+
+
+# --------------------------------------------------------------------------- coupled entries
+
+_KNEE_X = [-2.0, -1.2, -0.5, 0.0, 0.6]
+_KNEE_Y = [-0.38, -0.40, -0.415, -0.42, -0.41]
+COUPLING_KINDS = {
+    "linear": ({"linear": [0.03, -0.4]}, PiecewisePolynomial.polynomial([0.03, -0.4])),
+    "polynomial": ({"polynomial": [-0.42, 0.01, 0.02, -0.005]},
+                   PiecewisePolynomial.polynomial([-0.005, 0.02, 0.01, -0.42])),
+    "piecewise_linear": ({"piecewise_linear": {"x": _KNEE_X, "y": _KNEE_Y}},
+                         _piecewise_linear(np.array(_KNEE_X), np.array(_KNEE_Y))),
+    "spline": ({"spline": {"x": _KNEE_X, "y": _KNEE_Y}}, _simm_spline(np.array(_KNEE_X), np.array(_KNEE_Y))),
+}
+
+
+def _knee_builder(**function) -> ModelBuilder:
+    """A thigh hinge, a knee slide along y coupled to the shank hinge, a second coupling chained
+    on the first (the shank marker's lateral offset), markers to see the effect."""
+    return (ModelBuilder(units="m")
+            .hinge("thigh", axis="z")
+            .slide("knee", "thigh", axis="y")
+            .hinge("shank", "knee", axis="z")
+            .slide("ankle", "shank", axis="x")
+            .marker("ank", "ankle", initial=[0.0, -0.05, 0.01])
+            .marker("kn", "knee", initial=[0.02, 0.0, 0.0])
+            .couple("knee.length.y", "shank.angle", **function, in_scale=-1.0, in_offset=0.1,
+                    out_scale=1.5, out_offset=0.01, label="knee ty")
+            .couple("ankle.length.x", "knee.length.y", linear=[0.5, 0.02]))
+
+
+def _python_knee_model(function: PiecewisePolynomial) -> KinematicModel:
+    base = (ModelBuilder(units="m").hinge("thigh", axis="z").slide("knee", "thigh", axis="y")
+            .hinge("shank", "knee", axis="z").slide("ankle", "shank", axis="x")
+            .marker("ank", "ankle", initial=[0.0, -0.05, 0.01]).marker("kn", "knee", initial=[0.02, 0.0, 0.0])
+            .build().model)
+    return base.with_couplings([
+        Coupling("knee.length.y", "shank.angle", function, -1.0, 0.1, 1.5, 0.01, "knee ty"),
+        Coupling("ankle.length.x", "knee.length.y", PiecewisePolynomial.polynomial([0.5, 0.02]))])
+
+
+def _same_couplings(a: KinematicModel, b: KinematicModel) -> None:
+    assert len(a.couplings) == len(b.couplings) and a.couplings
+    for ca, cb in zip(a.couplings, b.couplings):
+        assert (ca.dependent, ca.independent, ca.label) == (cb.dependent, cb.independent, cb.label)
+        assert (ca.in_scale, ca.in_offset, ca.out_scale, ca.out_offset) == \
+            (cb.in_scale, cb.in_offset, cb.out_scale, cb.out_offset)
+        for attr in ("lo", "ref", "coef"):
+            np.testing.assert_array_equal(getattr(ca.function, attr), getattr(cb.function, attr), err_msg=attr)
+
+
+def _same_kinematics(a: KinematicModel, b: KinematicModel, seed: int = 0) -> None:
+    X = np.random.default_rng(seed).normal(0, 1.0, (25, a.nX))
+    pa, pb = forward_kinematics(a, X), forward_kinematics(b, X)
+    np.testing.assert_array_equal(pa.p_world_segment, pb.p_world_segment)
+    np.testing.assert_array_equal(pa.q_world_segment, pb.q_world_segment)
+
+
+@pytest.mark.parametrize("kind", list(COUPLING_KINDS))
+def test_coupling_kinds_equal_with_couplings_and_round_trip(kind, tmp_path):
+    """Each function kind read from a file (and from the builder) is the model with_couplings
+    builds in Python (same Couplings, same forward kinematics), the couplings act (the knee's
+    translation moves with the shank angle), and write -> read gives them back exactly."""
+    spec, function = COUPLING_KINDS[kind]
+    mf = _knee_builder(**spec).build()
+    ref = _python_knee_model(function)
+    _same_couplings(mf.model, ref)
+    _same_kinematics(mf.model, ref)
+    assert mf.model.known[mf.model.state_index("knee.length.y")]
+    x = mf.x0.copy()  # the markers' offsets; every joint at 0 but the shank
+    x[mf.model.state_index("shank.angle")] = 0.3
+    xe = mf.model.apply_couplings(x)
+    want = 1.5 * function(-0.3 + 0.1) + 0.01
+    assert xe[mf.model.state_index("knee.length.y")] == pytest.approx(want, abs=1e-15)
+    assert xe[mf.model.state_index("ankle.length.x")] == pytest.approx(0.5 * want + 0.02, abs=1e-15)
+    iy = mf.model.segment_index("kn")
+    p = forward_kinematics(mf.model, x).p_world_segment[0, iy]
+    np.testing.assert_allclose(p, [0.02, want, 0.0], atol=1e-12)  # thigh at 0: the knee slides along y
+    # the same in a file
+    text = model_file_text(mf.model, x0=mf.x0)
+    assert "[[coupling]]" in text
+    back = load_model_file(write_model_file(mf.model, tmp_path / "m.toml", x0=mf.x0))
+    _same_couplings(back.model, mf.model)
+    _same_kinematics(back.model, mf.model, seed=1)
+    np.testing.assert_array_equal(back.model.known, mf.model.known)
+    np.testing.assert_array_equal(back.model.to_segment_matrix(), mf.model.to_segment_matrix())
+    # a hand-written file with the friendly form
+    func_toml = {"linear": "linear = [0.03, -0.4]", "polynomial": "polynomial = [-0.42, 0.01, 0.02, -0.005]",
+                 "piecewise_linear": f"piecewise_linear = {{ x = {_KNEE_X}, y = {_KNEE_Y} }}",
+                 "spline": f"spline = {{ x = {_KNEE_X}, y = {_KNEE_Y} }}"}[kind]
+    hand = _write(tmp_path, COUPLED_HEAD + '[[coupling]]\ndependent = "knee.length.y"\nindependent = "shank.angle"\n'
+                  f'{func_toml}\nin_scale = -1.0\nin_offset = 0.1\nout_scale = 1.5\nout_offset = 0.01\n'
+                  'label = "knee ty"\n\n[[coupling]]\ndependent = "ankle.length.x"\n'
+                  'independent = "knee.length.y"\nlinear = [0.5, 0.02]\n', "hand.toml")
+    got = load_model_file(hand)
+    _same_couplings(got.model, ref)
+    _same_kinematics(got.model, ref, seed=2)
+
+
+COUPLED_HEAD = ('units = "m"\n\n[[body]]\nname = "thigh"\njoint = "hinge"\naxis = "z"\n\n'
+                '[[body]]\nname = "knee"\nparent = "thigh"\njoint = "slide"\naxis = "y"\n\n'
+                '[[body]]\nname = "shank"\nparent = "knee"\njoint = "hinge"\naxis = "z"\n\n'
+                '[[body]]\nname = "ankle"\nparent = "shank"\njoint = "slide"\naxis = "x"\n\n'
+                '[[marker]]\nname = "ank"\nbody = "ankle"\ninitial = [0.0, -0.05, 0.01]\n\n'
+                '[[marker]]\nname = "kn"\nbody = "knee"\ninitial = [0.02, 0.0, 0.0]\n\n')
+_C = '[[coupling]]\ndependent = "knee.length.y"\nindependent = "shank.angle"\n'
+
+
+@pytest.mark.parametrize("body, needle, nth, expect", [
+    (_C + 'linear = [1.0, 0.0]\ncolour = 1\n', "colour", 1, r"\[\[coupling\]\] #1 'knee.length.y': unknown key 'colour'"),
+    ('[[coupling]]\ndependent = "knee.lenght.y"\nindependent = "shank.angle"\nlinear = [1.0, 0.0]\n',
+     'dependent = "knee.lenght.y"', 1, r"not a state entry of the model \(did you mean 'knee.length.y'\?\)"),
+    ('[[coupling]]\ndependent = "knee.length.y"\nindependent = "shank.angel"\nlinear = [1.0, 0.0]\n',
+     'independent = "shank.angel"', 1, r"independent 'shank.angel' is not a state entry"),
+    (_C + 'linear = [1.0, 0.0]\nspline = { x = [0.0, 1.0], y = [0.0, 1.0] }\n', "spline =", 1,
+     r"exactly one function .*got 2: linear, spline"),
+    (_C + 'label = "no function"\n', "[[coupling]]", 1, r"exactly one function .*none is given"),
+    (_C + 'spline = { x = [0.0, 1.0, 1.0], y = [0.0, 1.0, 2.0] }\n', "spline =", 1, r"x must increase strictly"),
+    (_C + 'piecewise_linear = { x = [0.0, 1.0, 2.0], y = [0.0, 1.0] }\n', "piecewise_linear =", 1,
+     r"x and y must have the same length, got 3 and 2"),
+    (_C + 'linear = [1.0, 0.0, 3.0]\n', "linear =", 1, r"linear = \[slope, intercept\] needs 2 numbers, got 3"),
+    (_C + 'linear = [1.0, 0.0]\nout_scale = "big"\n', "out_scale", 1, r"'out_scale' must be a finite number"),
+    (_C + 'linear = [1.0, 0.0]\n\n' + _C + 'linear = [2.0, 0.0]\n', 'dependent = "knee.length.y"', 2,
+     r"\[\[coupling\]\] #2 'knee.length.y': entry 'knee.length.y' is already the dependent of \[\[coupling\]\] #1$"),
+    ('[[coupling]]\ndependent = "knee.length.y"\nindependent = "ankle.length.x"\nlinear = [1.0, 0.0]\n\n'
+     '[[coupling]]\ndependent = "ankle.length.x"\nindependent = "knee.length.y"\nlinear = [1.0, 0.0]\n',
+     'dependent = "knee.length.y"', 1, r"couplings form a cycle through 'knee.length.y'"),
+])
+def test_coupling_errors_name_file_line_and_entry(tmp_path, body, needle, nth, expect):
+    text = COUPLED_HEAD + body
+    err = _error(tmp_path, text)
+    assert re.search(expect, str(err)), str(err)
+    assert err.line == _line_of(text, needle, nth), str(err)
+
+
+def test_coupling_on_a_ball_joint_is_refused(tmp_path):
+    text = COUPLED_HEAD + '[[body]]\nname = "foot"\nparent = "ankle"\njoint = "ball"\n\n' \
+        '[[coupling]]\ndependent = "foot.rotvec.x"\nindependent = "shank.angle"\nlinear = [1.0, 0.0]\n'
+    err = _error(tmp_path, text)
+    assert "dependent 'foot.rotvec.x' is a parameter of a rotation segment" in str(err)
+    assert err.line == _line_of(text, 'dependent = "foot.rotvec.x"')
+    with pytest.raises(ModelError, match=r"\[\[coupling\]\] #1 'foot.rotvec.x', 'dependent': dependent 'foot.rotvec.x'"):
+        ModelBuilder().hinge("a").ball("foot", "a").couple("foot.rotvec.x", "a.angle", linear=[1.0, 0.0]).build()
