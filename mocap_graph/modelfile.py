@@ -29,6 +29,11 @@ its parent by a joint of a named kind, and the sensors attached to the bodies by
     initial = [0.0, 0.01, 0.0]        # the marker's offset in the body frame
     known = true
 
+    [[coupling]]                      # a scalar entry as a function of another (state names)
+    dependent = "elbow_to_wrist.length.x"
+    independent = "forearm.hinge.angle"
+    linear = [0.01, 0.27]             # or polynomial, piecewise_linear, spline, pieces
+
 :func:`load_model_file` reads it into a :class:`ModelFile` (the :class:`KinematicModel` with
 its known entries set, ``x0``, ``prior_std``, ``units``); :func:`write_model_file` writes any
 model back (one ``[[body]]`` per segment, so model -> file -> model keeps the segment matrix and

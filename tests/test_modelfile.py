@@ -599,12 +599,29 @@ _C = '[[coupling]]\ndependent = "knee.length.y"\nindependent = "shank.angle"\n'
     ('[[coupling]]\ndependent = "knee.length.y"\nindependent = "ankle.length.x"\nlinear = [1.0, 0.0]\n\n'
      '[[coupling]]\ndependent = "ankle.length.x"\nindependent = "knee.length.y"\nlinear = [1.0, 0.0]\n',
      'dependent = "knee.length.y"', 1, r"couplings form a cycle through 'knee.length.y'"),
+    ('[[coupling]]\ndependent = "shank.angle"\nindependent = "shank.angle"\nlinear = [1.0, 0.0]\n',
+     'dependent = "shank.angle"', 1, r"\[\[coupling\]\] #1 'shank.angle': entry 'shank.angle' cannot depend on itself"),
+    ('[[goniometer]]\nbody = "shank"\n\n[[coupling]]\ndependent = "shank.angle"\nindependent = "knee.length.y"\n'
+     'linear = [1.0, 0.0]\n', 'dependent = "shank.angle"', 1, r"dependent entry 'shank.angle' carries a goniometer"),
 ])
 def test_coupling_errors_name_file_line_and_entry(tmp_path, body, needle, nth, expect):
     text = COUPLED_HEAD + body
     err = _error(tmp_path, text)
     assert re.search(expect, str(err)), str(err)
     assert err.line == _line_of(text, needle, nth), str(err)
+
+
+def test_documented_couplings_load(tmp_path):
+    """The couplings of docs/model-format.md, on the tests' knee model: the spline, the chain."""
+    m = re.search(r"<!-- example couplings -->\n```toml\n(.*?)```", DOCS.read_text(encoding="utf-8"), re.S)
+    assert m
+    mf = load_model_file(_write(tmp_path, COUPLED_HEAD + m.group(1)))
+    names = mf.model.state_names
+    assert [(names[c.dependent], names[c.independent]) for c in mf.model.couplings] == \
+        [("knee.length.y", "shank.angle"), ("ankle.length.x", "knee.length.y")]
+    x = mf.model.apply_couplings(np.zeros(mf.model.nX))
+    assert x[mf.model.state_index("knee.length.y")] == pytest.approx(-0.42, abs=1e-15)  # the table at 0
+    assert x[mf.model.state_index("ankle.length.x")] == pytest.approx(0.5 * -0.42 + 0.02, abs=1e-15)
 
 
 def test_coupling_on_a_ball_joint_is_refused(tmp_path):
