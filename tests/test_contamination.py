@@ -1,7 +1,8 @@
 """Heavy contamination (the trust issue's acceptance): 5% of the marker samples replaced by gross
 errors (10x the noise to 50 units) and two 1 s label swaps of neighbouring markers, on the 3-link
-arm and the five-finger hand. The default smoother's joint-angle RMSE stays within 1.5x of its
-RMSE on the clean data; the plain Gaussian smoother's is far off (the contrast). Seeded, small."""
+arm (here) and the five-finger hand (``bench/bench_contamination.py``: its 400-frame case took
+220 s of a 15-minute CI). The default smoother's joint-angle RMSE stays within 1.5x of its RMSE
+on the clean data; the plain Gaussian smoother's is far off (the contrast). Seeded, small."""
 
 from __future__ import annotations
 
@@ -96,15 +97,3 @@ def test_arm_heavy_contamination_within_1_5x_of_clean(seed):
     assert flagged[:, [1, 3]].sum() <= 3
     gauss = _quiet_smooth(m, Y_bad, pr, GAUSSIAN)
     assert val.joint_angle_rmse(gauss.estimate, sim.X_true) > 5 * e_bad
-
-
-def test_hand_heavy_contamination_within_1_5x_of_clean():
-    m, sim, pr, Y_bad, truth = _case("hand", 0, 400)
-    clean = _quiet_smooth(m, sim.Y, pr)
-    bad = _quiet_smooth(m, Y_bad, pr)
-    e_clean = val.joint_angle_rmse(clean.estimate, sim.X_true)
-    e_bad = val.joint_angle_rmse(bad.estimate, sim.X_true)
-    assert e_bad <= 1.5 * e_clean, (e_bad, e_clean)
-    assert (bad.outliers[0] & truth).sum() >= 0.9 * truth.sum()
-    gauss = _quiet_smooth(m, Y_bad, pr, GAUSSIAN)
-    assert val.joint_angle_rmse(gauss.estimate, sim.X_true) > 1.5 * e_bad
