@@ -63,7 +63,7 @@ class _DeferredInterrupt:
             signal.signal(signal.SIGINT, self._old)
             self._active = False
 
-    def check(self) -> None:
+    def check(self, _reinstall: bool = True) -> None:
         """Deliver a recorded SIGINT to the previous handler (raises ``KeyboardInterrupt``)."""
         if self.pending:
             import signal
@@ -71,7 +71,8 @@ class _DeferredInterrupt:
             self.pending = False
             self._restore()
             signal.raise_signal(signal.SIGINT)
-            self._install()  # a handler that did not raise: keep deferring
+            if _reinstall:  # a handler that did not raise, inside the context: keep deferring
+                self._install()
 
     def __enter__(self) -> _DeferredInterrupt:
         self._install()
@@ -80,7 +81,7 @@ class _DeferredInterrupt:
     def __exit__(self, *exc) -> None:
         self._restore()
         if exc[0] is None:
-            self.check()
+            self.check(_reinstall=False)  # the previous handler stays installed on leaving
 
 
 def call_kernel(kernel: Any, *args: Any) -> Any:

@@ -21,7 +21,8 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
-from enum import IntEnum
+import sys
+from enum import EnumMeta, IntEnum
 
 import numpy as np
 
@@ -41,7 +42,21 @@ __all__ = [
 ]
 
 
-class JointType(IntEnum):
+class _CodeMeta(EnumMeta):
+    """The metaclass of our code enums: on Python 3.10 and 3.11 a failed attribute lookup on
+    the class goes through ``EnumMeta.__getattr__``, which is Python code. NumPy looks up
+    ``__array_ufunc__`` (and other special names) on the class of every operand, so
+    ``model.sensor[s] == SensorType.QUATERNION`` ran that Python frame, and a Ctrl-C handled
+    inside it was swallowed by NumPy's lookup (measured: about one Ctrl-C in four lost during
+    the incremental solver, which makes such comparisons per frame). Here the fallback is
+    ``type.__getattribute__`` (C, no Python frame, the same ``AttributeError``); the members
+    are class attributes, so nothing else changes. Python 3.12 dropped the fallback."""
+
+    if sys.version_info < (3, 12):
+        __getattr__ = type.__getattribute__
+
+
+class JointType(IntEnum, metaclass=_CodeMeta):
     """Joint codes of the seed (docs/method.md, 'Joints'; docs/model-format.md)."""
 
     ROOT = 0
@@ -51,7 +66,7 @@ class JointType(IntEnum):
     ROTATION = 4  #: 3 parameters: angle-axis (rad); updated on SO(3), additively in compat
 
 
-class SensorType(IntEnum):
+class SensorType(IntEnum, metaclass=_CodeMeta):
     """Sensor codes of the seed; they reuse the joint codes."""
 
     NONE = 0
@@ -60,7 +75,7 @@ class SensorType(IntEnum):
     QUATERNION = 4  #: the segment's orientation, unit quaternion [w, x, y, z]
 
 
-class Category(IntEnum):
+class Category(IntEnum, metaclass=_CodeMeta):
     """Whether a joint's parameters change from frame to frame."""
 
     TIME_VARYING = 1

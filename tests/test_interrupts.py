@@ -211,3 +211,59 @@ def test_deferred_interrupt_delivers_to_previous_handler():
         assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
     finally:
         signal.signal(signal.SIGINT, old)
+
+
+def test_deferred_interrupt_on_exit_leaves_previous_handler_installed():
+    """A SIGINT recorded inside the deferral and delivered on leaving it, to a handler that
+    does not raise (a batch tool's flag-setting handler): the handler runs once and stays the
+    installed handler, so the next Ctrl-C reaches it too."""
+    seen = []
+
+    def flag(s, f):
+        seen.append(s)
+
+    old = signal.signal(signal.SIGINT, flag)
+    try:
+        with filters._DeferredInterrupt():
+            signal.raise_signal(signal.SIGINT)
+            assert not seen
+        assert seen == [signal.SIGINT]
+        assert signal.getsignal(signal.SIGINT) is flag
+        signal.raise_signal(signal.SIGINT)
+        assert seen == [signal.SIGINT] * 2
+    finally:
+        signal.signal(signal.SIGINT, old)
+
+
+@pytest.mark.parametrize("code", ["JointType", "SensorType", "Category"])
+def test_comparing_numpy_values_with_codes_runs_no_python_frame(code):
+    """NumPy looks up special names (``__array_ufunc__``, ...) on the class of each operand and
+    swallows whatever that lookup raises; a Ctrl-C handled in a Python frame there is lost
+    (Python 3.10/3.11's ``EnumMeta.__getattr__`` was such a frame, hit by per-frame code such
+    as ``model.sensor[s] == SensorType.QUATERNION``). Comparisons of NumPy values with our codes
+    run no Python frame, and give the same answers as with plain ints."""
+    from mocap_graph import model as model_module
+
+    enum_cls = getattr(model_module, code)
+    member = list(enum_cls)[-1]
+    values = np.arange(6)
+    frames: list[str] = []
+
+    def profile(frame, event, arg):
+        if event == "call":
+            frames.append(f"{frame.f_code.co_filename}:{frame.f_code.co_name}")
+
+    sys.setprofile(profile)
+    try:
+        scalar = values[int(member)] == member
+        array = values == member
+        other = np.int64(99) != member
+    finally:
+        sys.setprofile(None)
+    assert frames == []
+    assert scalar and other
+    assert np.array_equal(array, values == int(member))
+    assert getattr(enum_cls, member.name) is member and enum_cls(int(member)) is member
+    with pytest.raises(AttributeError):
+        getattr(enum_cls, "NO_SUCH_CODE")
+
