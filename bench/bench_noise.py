@@ -9,13 +9,17 @@ of the marker samples withheld at random (:func:`mocap_graph.validation.withhold
 the rest, the default smoother at the original's settings (dt 1/66, datS [10, 50], datR [0, 50],
 datV 1, ratio 1) — timed: that is "one smoother solve" — and :func:`mocap_graph.estimate_noise`
 from the same settings (timed, per EM iteration: ``info["seconds"]``, each a warm-started
-smoother solve plus the E-step). Reported: the estimated per-marker std and per-entry drift, the
+smoother solve plus the E-step; the timed solve is EM's own first solve, passed as ``initial``
+so it is not repeated: "EM s" excludes it). Reported: the estimated per-marker std and per-entry drift, the
 withheld-marker RMS / median before (original settings), after (estimated noise) and at ratio 50
 (the setting the issue found by hand).
 
 **Synthetic trial** (``--synthetic-frames``, default 10 000): the 3-link arm (or the five-finger
 hand) driven by the model's own random walk (:func:`mocap_graph.noise.simulate_noise_model`)
 with known noise; same timings, and the estimated / true std ratios.
+
+``--synthetic-max-iterations`` / ``--hand-max-iterations`` bound EM (column "cap" of the table;
+a bounded run measures the time per iteration, not the converged estimate: "conv" says False).
 
 **Recovery study** (``--study N``, with ``--study-model`` and ``--study-frames``): N seeds of the
 synthetic family; per seed the estimated / true std of every marker and drift entry, the
@@ -89,10 +93,13 @@ def bench_hand_grid_only(frames: int) -> dict:
     return {"problem": f"hand_grid_{Y.shape[0]}", "grid": grid, "grid_best_rms": min(g["rms"] for g in grid)}
 
 
-def bench_hand(frames: int, uncertainty: str = "curvature", start: str = "original", grid: bool = False) -> dict:
+def bench_hand(frames: int, uncertainty: str = "curvature", start: str = "original", grid: bool = False,
+               max_iterations: int = 100) -> dict:
     """``start``: EM from the original's settings (datR [0, 50], datV 1, ratio 1) or from
     settings 10x too loose (datR [0, 500], datV 10, ratio 1); ``grid``: also the withheld-marker
-    error of the default smoother over :data:`HAND_GRID`."""
+    error of the default smoother over :data:`HAND_GRID`; ``max_iterations``: EM's cap (a
+    bounded run measures the time per iteration, not the converged noise). From the original's
+    settings the timed solve is EM's own first solve (``initial=``): EM's seconds exclude it."""
     from mocap_graph.data import load_mat
 
     seg = load_mat("reference/ref_hand.mat")["segment"]
@@ -105,8 +112,12 @@ def bench_hand(frames: int, uncertainty: str = "curvature", start: str = "origin
     mg.smooth(m, Y_train[:50], original)  # compile
     before, t_solve = _timed(lambda: mg.smooth(m, Y_train, original))
     at50 = mg.smooth(m, Y_train, ratio50)
-    est, t_em = _timed(lambda: estimate_noise(m, Y_train, em_start, uncertainty=uncertainty))
+    first = before if start == "original" else None
+    est, t_em = _timed(lambda: estimate_noise(m, Y_train, em_start, uncertainty=uncertainty,
+                                              max_iterations=max_iterations, initial=first))
     row = _em_row(f"hand_recording_{Y.shape[0]}_from_{start}", est, t_em, t_solve)
+    row["max_iterations"] = max_iterations
+    row["first_solve_reused"] = first is not None
     errs = {k: prediction_errors(r.estimate, Y, mask).summary()
             for k, r in (("original", before), ("ratio50", at50), ("estimated", est.result))}
     pe = prediction_errors(est.result.estimate, Y, mask)
@@ -225,10 +236,16 @@ def coverage_z(result, X_true) -> np.ndarray:
 def bench_synthetic(model_name: str, frames: int, max_iterations: int = 100) -> dict:
     m, sim, drift, ss, pr = synthetic(model_name, frames)
     mg.smooth(m, sim.Y[:50], pr)  # compile
-    _, t_solve = _timed(lambda: mg.smooth(m, sim.Y, pr))
-    est, t_em = _timed(lambda: estimate_noise(m, sim.Y, pr, uncertainty="none", max_iterations=max_iterations))
+    before, t_solve = _timed(lambda: mg.smooth(m, sim.Y, pr))
+    # the timed solve is EM's first solve (same data, priors, options): reused, not repeated
+    est, t_em = _timed(lambda: estimate_noise(m, sim.Y, pr, uncertainty="none", max_iterations=max_iterations,
+                                              initial=before))
     row = _em_row(f"{model_name}_synthetic_{frames}", est, t_em, t_solve)
     row["max_iterations"] = max_iterations
+    row["first_solve_reused"] = True
+    row["smoother_iterations"] = before.iterations
+    row["smoother_converged"] = bool(before.converged)
+    row["n_outliers_start"] = int(before.info.get("n_outliers", 0))
     p = est.result.problem.p_idx
     row["sensor_ratio"] = {n: est.sensor_std[n] / s for n, s in zip(m.sensor_names(), ss)}
     row["drift_ratio"] = {m.state_names[i]: est.drift_std[m.state_names[i]] / drift[i] for i in p}
@@ -276,6 +293,8 @@ def main(argv=None) -> int:
                     help="standard errors of the hand's estimated noise (curvature: one E-step per parameter)")
     ap.add_argument("--hand-start", choices=("original", "loose"), default="original",
                     help="EM from the original's settings or from settings 10x too loose")
+    ap.add_argument("--hand-max-iterations", type=int, default=100,
+                    help="EM iterations at most on the hand (bounded: the time per iteration only)")
     ap.add_argument("--hand-grid", action="store_true", help="also the hand-tuned grid of ratio x datV")
     ap.add_argument("--hand-grid-only", action="store_true", help="only the hand-tuned grid (no EM)")
     ap.add_argument("--study", type=int, default=0, help="seeds of the recovery study (0: none)")
@@ -300,18 +319,19 @@ def main(argv=None) -> int:
         rows.append(bench_hand_grid_only(args.hand_frames))
         keep(rows[-1])
     elif not args.skip_hand:
-        rows.append(bench_hand(args.hand_frames, args.hand_uncertainty, args.hand_start, args.hand_grid))
+        rows.append(bench_hand(args.hand_frames, args.hand_uncertainty, args.hand_start, args.hand_grid,
+                               args.hand_max_iterations))
         keep(rows[-1])
     if args.synthetic_frames:
         rows.append(bench_synthetic(args.synthetic_model, args.synthetic_frames, args.synthetic_max_iterations))
         keep(rows[-1])
     studies = [study(args.study_model, args.study_frames, args.study)] if args.study else []
     print(f"{'problem':<26} {'solve s':>8} {'EM s':>8} {'iters':>6} {'E-steps':>7} {'s/iter':>7} {'s/E-step':>8} "
-          f"{'iter/solve':>10} conv")
+          f"{'iter/solve':>10} {'cap':>4} conv")
     for r in [r for r in rows if "em_seconds" in r]:
         print(f"{r['problem']:<26} {r['smoother_seconds']:>8.2f} {r['em_seconds']:>8.1f} {r['em_iterations']:>6d} "
               f"{r['e_steps']:>7d} {r['em_seconds_per_iteration']:>7.2f} {r['em_seconds_per_e_step']:>8.2f} "
-              f"{r['iteration_over_solve']:>10.2f} {r['converged']}")
+              f"{r['iteration_over_solve']:>10.2f} {r.get('max_iterations', 100):>4d} {r['converged']}")
         if "withheld" in r:
             for k, s in r["withheld"].items():
                 print(f"  withheld markers, {k:<10}: RMS {s['rms']:.3f} mm, median {s['median']:.3f} mm (n={int(s['n'])})")

@@ -324,6 +324,27 @@ class _Layout:
         return np.array(gv + gr)
 
 
+def _em_stop_test(gain: float, gain_before: float | None, eps: float) -> bool | None:
+    """One test of EM's stopping rule: did this EM step gain at most ``eps`` nats, and so, by
+    Aitken's projection, does the rest of the way? EM converges linearly, the gains of
+    consecutive EM steps shrinking by a rate ``c = gain / gain_before``, so what is left is
+    about ``gain · c / (1 - c)``; ``c`` is near 1 in weakly determined directions, where one
+    small gain is no sign of being near the maximum. ``gain_before``: the EM step just before,
+    None when there is none or an extrapolation came between: then None (no rate) unless the
+    gain alone fails. EM stops after two passed tests with none failed between (a rate from one
+    pair of gains may be that of the fast directions only)."""
+    if gain > eps:
+        return False
+    if gain <= 0.0:
+        return True  # no ascent at all: a stationary point
+    if gain_before is None:
+        return None
+    if gain_before <= gain:
+        return False  # the gains are not shrinking
+    c = gain / gain_before
+    return gain * c / (1.0 - c) <= eps
+
+
 def _vec(th: _Theta) -> np.ndarray:
     return np.concatenate([th.uV, th.uR, th.x0p, np.log(th.s0p)])
 
@@ -357,26 +378,57 @@ def _check_options(per: str, drift: str, max_iterations, tol, uncertainty: str, 
         raise OptionError(f"tol must be a finite number >= 0, got {tol!r}")
 
 
+def _check_initial(initial: SmootherResult, full: GraphProblem) -> None:
+    """``initial`` must be the smoother's answer to ``full`` (same data, priors, mode, rotations)."""
+    if not isinstance(initial, SmootherResult):
+        raise OptionError(f"initial must be a SmootherResult (smooth(...)), got {type(initial).__name__}")
+    got = initial.problem
+    if got.model.state_names != full.model.state_names or got.model.sensor_names() != full.model.sensor_names():
+        raise OptionError("initial was solved with another model (its state or sensor names differ)")
+    if got.n_trials != full.n_trials:
+        raise OptionError(f"initial has {got.n_trials} trial(s), Ys has {full.n_trials}")
+    for i, (a, b) in enumerate(zip(got.Ys, full.Ys)):
+        # the result's problem has its outliers as missing samples: compare the rest
+        if a.shape != b.shape or not np.array_equal(np.where(np.isnan(a), b, a), b, equal_nan=True):
+            raise OptionError(f"initial was solved on other data: trial {i + 1} has shape {a.shape} there, "
+                              f"{b.shape} here, or differing samples")
+    for name in ("x0", "S0", "R", "V"):
+        if not np.array_equal(getattr(got.priors, name), getattr(full.priors, name)):
+            raise OptionError(f"initial was solved with other priors: its {name} differs from the (diagonal) "
+                              f"starting priors given here")
+    if (got.mode, got.rotations) != (full.mode, full.rotations):
+        raise OptionError(f"initial was solved with mode {got.mode}, rotations {got.rotations!r}; "
+                          f"expected mode {full.mode}, rotations {full.rotations!r}")
+
+
 # ------------------------------------------------------------------ EM
 def estimate_noise(model: KinematicModel, Ys, priors: Priors, *, per: str = "sensor", drift: str = "entry",
                    estimate_x0: bool = False, max_iterations: int = 100, tol: float = 1e-5,
                    mode: int = 3, config: SmootherConfig | None = None, uncertainty: str = "curvature",
-                   max_halvings: int = 6, outlier_rounds: int = 1, accelerate: bool = True) -> NoiseEstimate:
+                   max_halvings: int = 6, outlier_rounds: int = 1, accelerate: bool = True,
+                   initial: SmootherResult | None = None) -> NoiseEstimate:
     """Estimate ``V`` (per sensor or per residual row) and ``R`` (per time-varying entry or per
     joint) by EM on the batch smoother (module docstring for the equations).
 
     ``Ys``: one (T, nY) trial or a list of trials sharing the noise and the constants;
     ``priors``: the starting noise (its ``V``, ``R`` are used through their diagonals) and the
     constants' prior, which is kept; ``estimate_x0``: also the first frame's prior on the
-    time-varying entries; ``tol``: stop when an iteration gains less than ``tol`` nats of
-    ``log p(Y)`` per observed residual row; ``config``: the smoother's options (its
+    time-varying entries; ``tol``: stop when an EM step gains at most ``tol`` nats of
+    ``log p(Y)`` per observed residual row and so, by Aitken's projection from the last two
+    EM steps' gains, does the rest of the way, twice in a row (:func:`_em_stop_test`);
+    ``config``: the smoother's options (its
     ``outliers`` rule decides the samples left out of the V update; ``robust`` losses are not
     used during EM); ``uncertainty``: ``"curvature"`` (one extra E-step per parameter) or
     ``"none"``; ``max_halvings``: of the safeguarded M-step; ``outlier_rounds`` (1: EM runs once,
     without the samples flagged at the starting noise; the gate re-tested at the estimated noise
     decides only the final smoother's set): with more, EM runs again on a changed set, at most
     this many times; ``accelerate``: SQUAREM extrapolation
-    (every accepted point still raises ``log p(Y)``; False is plain EM). Returns a :class:`NoiseEstimate`.
+    (every accepted point still raises ``log p(Y)``; False is plain EM); ``initial``: the
+    smoother's answer at the starting noise when the caller has it already (``smooth(model, Y,
+    priors, config=config)``, or :func:`~.graph.smoother.smooth_trials` for several trials):
+    its outliers and trajectory stand in for EM's own first solve, which is the same solve (with
+    its outlier rounds, the most expensive step on a long trial) — its data, priors (diagonal),
+    mode and rotations must be those given here. Returns a :class:`NoiseEstimate`.
     """
     _check_options(per, drift, max_iterations, tol, uncertainty, outlier_rounds)
     cfg = config or SmootherConfig()
@@ -405,7 +457,11 @@ def estimate_noise(model: KinematicModel, Ys, priors: Priors, *, per: str = "sen
         return res, _e_step(prob, Xp, w, res.objective)
 
     # the samples left out: the smoother's own rule at the starting noise
-    first = solve_problem(full, replace(cfg, warn=False, marginals=False))
+    if initial is None:
+        first = solve_problem(full, replace(cfg, warn=False, marginals=False))
+    else:
+        _check_initial(initial, full)
+        first = initial
     masks = first.outliers if cfg.outliers is not None else [np.zeros((Y.shape[0], model.n_sensors), bool) for Y in Ys]
     X_cur = [e.X for e in first.estimates]
     history: list[float] = []
@@ -461,6 +517,16 @@ def estimate_noise(model: KinematicModel, Ys, priors: Priors, *, per: str = "sen
             return gain
 
         n_steps = 0
+        g_last: float | None = None  # gain of the last EM step, when the next one follows it directly
+        passes = 0  # stopping tests passed in a row (_em_stop_test)
+
+        def stop(gain: float, gain_before: float | None) -> bool:
+            nonlocal passes
+            test = _em_stop_test(gain, gain_before, tol * n_obs)
+            if test is not None:
+                passes = passes + 1 if test else 0
+            return passes >= 2
+
         while n_steps < max_iterations:
             # SQUAREM (Varadhan & Roland 2008, scheme S3) in the log-parameters: two EM steps
             # θ1 = M(θ), θ2 = M(θ1), then the extrapolation θ - 2a r + a² v (r = θ1 - θ,
@@ -474,9 +540,10 @@ def estimate_noise(model: KinematicModel, Ys, priors: Priors, *, per: str = "sen
                 break
             g1 = accept(*step, "em", t0)
             n_steps += 1
-            if g1 <= tol * n_obs:
+            if stop(g1, g_last):
                 converged = True
                 break
+            g_last = g1
             if not accelerate or n_steps >= max_iterations:
                 continue
             t0 = time.perf_counter()
@@ -487,9 +554,10 @@ def estimate_noise(model: KinematicModel, Ys, priors: Priors, *, per: str = "sen
                 break
             g2 = accept(*step, "em", t0)
             n_steps += 1
-            if g2 <= tol * n_obs:
+            if stop(g2, g1):
                 converged = True
                 break
+            g_last = g2
             u2 = _vec(th)
             r, v = u1 - u_prev, u2 - 2 * u1 + u_prev
             nv_ = float(np.linalg.norm(v))
@@ -506,6 +574,7 @@ def estimate_noise(model: KinematicModel, Ys, priors: Priors, *, per: str = "sen
             if step is not None and step[1].loglik >= st.loglik:
                 accept(*step, f"squarem a={a:.3g}", t0)
                 n_steps += 1
+                g_last = None  # the next EM step follows a jump: no rate from the pair
         round_log.append({"round": rnd, "log_likelihood": st.loglik, "e_steps": n_estep[0],
                           "sensor_std": dict(zip(lay.v_names, map(float, np.exp(0.5 * th.uV)))),
                           "drift_std": dict(zip(lay.r_names, map(float, np.exp(0.5 * th.uR)))),
@@ -568,8 +637,9 @@ def estimate_noise(model: KinematicModel, Ys, priors: Priors, *, per: str = "sen
             standardized[snames[s]] = (float(mu), float(np.sqrt(max(st.z_sq[s] / n - mu**2, 0.0))))
     notes += _loose_sensors(model, lay, std_v)
     if not converged:
-        notes.append(f"EM did not converge in {max_iterations} iterations (the last gained more than "
-                     f"tol={tol:g} nats per observed row); raise max_iterations")
+        notes.append(f"EM did not converge in {max_iterations} iterations (the last EM step, or the rest of "
+                     f"the way projected from it, gained more than tol={tol:g} nats per observed row); "
+                     "raise max_iterations")
     if np.any(np.array(halvings) > 0):
         notes.append(f"{int(np.count_nonzero(np.array(halvings)))} M-step(s) had to be shortened to keep "
                      "log p(Y) from falling (the model is linearised at a moving MAP)")

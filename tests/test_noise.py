@@ -272,6 +272,30 @@ def test_outliers_do_not_inflate_V():
     assert plain.sensor_std["m2"] > 1.5 * clean.sensor_std["m2"]
 
 
+def test_a_given_initial_smoother_result_stands_in_for_the_first_solve():
+    """``initial=smooth(...)`` at the starting noise: the same outliers, the same EM, the same
+    answer as EM's own first solve; a result of other data or other priors is refused."""
+    m, Y, pr = linear_trial(7, T=120, missing=0.0)
+    Yg = Y.copy()
+    Yg[[10, 40, 70, 100], m.sensor_y_rows(1).start] += 60.0
+    cfg = SmootherConfig(warn=False)
+    first = mg.smooth(m, Yg, pr, config=cfg)
+    assert first.outliers[0][[10, 40, 70, 100], 1].all()
+    own = _quiet(estimate_noise, m, Yg, pr, uncertainty="none", config=cfg)
+    given = _quiet(estimate_noise, m, Yg, pr, uncertainty="none", config=cfg, initial=first)
+    np.testing.assert_allclose(given.log_likelihood, own.log_likelihood, rtol=1e-12)
+    for n, v in own.sensor_std.items():
+        assert given.sensor_std[n] == pytest.approx(v, rel=1e-10), n
+    np.testing.assert_array_equal(given.info["em_outliers"][0], own.info["em_outliers"][0])
+    np.testing.assert_allclose(given.result.estimate.X, own.result.estimate.X, rtol=1e-10, atol=1e-12)
+    with pytest.raises(OptionError, match="other data"):
+        estimate_noise(m, Yg + 0.1, pr, config=cfg, initial=first)
+    with pytest.raises(OptionError, match="other priors: its R"):
+        estimate_noise(m, Yg, Priors(pr.x0, pr.S0, 2.0 * pr.R, pr.V), config=cfg, initial=first)
+    with pytest.raises(OptionError, match="SmootherResult"):
+        estimate_noise(m, Yg, pr, config=cfg, initial=own)
+
+
 def test_a_loose_sensor_is_named_in_a_warning():
     rng = np.random.default_rng(9)
     m = linear_model()
