@@ -24,7 +24,7 @@ from mocap_graph.graph.factors import GraphProblem
 from mocap_graph.graph.marginals import chain_lag_covariances, upper_covariance
 from mocap_graph.graph.smoother import SmootherConfig, solve_linear, solve_problem
 from mocap_graph.model import KinematicModel, Segment
-from mocap_graph.noise import _e_step, estimate_noise, simulate_noise_model
+from mocap_graph.noise import _e_step, _em_stop_test, estimate_noise, simulate_noise_model
 from mocap_graph.priors import Priors
 from mocap_graph.residuals import evaluate_residuals
 from mocap_graph.validation import prediction_errors, withhold
@@ -123,6 +123,58 @@ def test_em_on_the_linear_model_never_lowers_the_likelihood():
     assert fast.iterations < plain.iterations
     # the likelihood at the estimate is at least that at the true noise (it is the maximum)
     assert fast.log_likelihood[-1] >= dense_log_likelihood(m, Y, pr) - 1e-6
+
+
+def test_em_stop_test_projects_the_gain_still_to_come():
+    """EM's stopping rule (``_em_stop_test``): a gain above ``eps`` never stops; with the rate
+    ``c`` of two consecutive EM gains, the rest of the way ``gain · c / (1 - c)`` must be at
+    most ``eps`` too; no rate (first EM step, or one after an extrapolation): no verdict."""
+    eps = 1.0
+    assert _em_stop_test(1.5, 3.0, eps) is False
+    assert _em_stop_test(0.5, None, eps) is None
+    assert _em_stop_test(1.5, None, eps) is False
+    assert _em_stop_test(0.0, None, eps) is True
+    assert _em_stop_test(0.5, 1.0, eps) is True  # c = 0.5: 0.5 still to come
+    assert _em_stop_test(0.5, 0.5 / 0.9, eps) is False  # c = 0.9: 4.5 still to come
+    assert _em_stop_test(0.5, 0.4, eps) is False  # gains growing
+
+
+def slow_drift_trial(seed: int, T: int):
+    """The linear model with one weakly determined drift: the ``reach`` slide drifts 0.1 per
+    frame against unit marker noise (the body's translation 1), so EM's step in that drift
+    keeps most of its start and converges slowly."""
+    rng = np.random.default_rng(seed)
+    m = linear_model()
+    tv = m.state_type == 1
+    r = np.where(tv, 1.0, 0.0)
+    r[m.state_names.index("reach.length.y")] = 0.01
+    S0, R, V = np.diag(np.where(tv, 25.0, 4.0)), np.diag(r), np.eye(m.nR)
+    x0 = rng.normal(size=m.nX)
+    x = rng.multivariate_normal(x0, S0)
+    Y = np.zeros((T, m.nY))
+    for t in range(T):
+        x = x + rng.multivariate_normal(np.zeros(m.nX), R)
+        Y[t] = (evaluate_residuals(m, np.zeros(m.nY), x, jacobian=False).prediction[0]
+                + rng.multivariate_normal(np.zeros(m.nR), V))
+    return m, Y, Priors(x0, S0, R, V)
+
+
+def test_em_stops_near_the_maximum_when_it_converges_slowly():
+    """Plain EM (no extrapolation) from drift 30x and noise 10x too loose in variance, on a
+    drift the data barely determine: when EM says it has converged, the log p(Y) still to gain
+    (to the maximum, EM run on with tol=0) is within 2x tol nats per observed row (the rule
+    projects the rest from the gains: an estimate). Stopping at the first EM step that gains
+    less than tol (the rule before) left 0.112 nats here, 12x tol's 0.009 (docs/noise.md,
+    'Measured', gait2354)."""
+    for seed in (0,):
+        m, Y, pr = slow_drift_trial(seed, 100)
+        start = Priors(pr.x0, pr.S0, 30.0 * pr.R, 10.0 * pr.V)
+        est = estimate_noise(m, Y, start, config=PLAIN, uncertainty="none", accelerate=False, max_iterations=500)
+        top = estimate_noise(m, Y, start, config=PLAIN, uncertainty="none", tol=0.0, max_iterations=500)
+        assert est.converged
+        eps = 1e-5 * est.info["n_observed_rows"]
+        gap = max(top.log_likelihood) - est.log_likelihood[-1]
+        assert -1e-6 <= gap <= 2 * eps, (seed, gap, eps)
 
 
 # ----------------------------------------------------------------------------- 3-link arm
