@@ -61,6 +61,14 @@ curvature at the optimum, not a bootstrap: it assumes the model (Brownian motion
 noise) is right.
 
 Several trials (``Ys`` a list) share ``θ`` and the constants (:func:`~.graph.smoother.smooth_trials`).
+
+**Cost.** Every E-step is O(T): a smoother solve warm-started from the previous E-step's
+trajectory (Gauss-Newton iterations of O(T) each, without outlier rounds), one more
+linearisation at its MAP, and the backward covariance recursion for ``Σ_k``, ``C_k``, ``L_k``
+(all three enter the M-step). What varies is the number of Gauss-Newton iterations per E-step
+(one near convergence, tens after a large M-step). The most expensive single step on a long
+trial is usually the first solve at the starting noise, with the smoother's outlier rounds: a
+caller who has it already passes it as ``initial``.
 """
 
 from __future__ import annotations
