@@ -432,10 +432,10 @@ def test_gait2354_noise_recovered(data_dir):
     noise 0.5-5 mm, 2 seeds x 100 frames (cost), EM from physical_priors (10 mm markers): median
     over the seeds of estimated / true std within 10% for every marker, and within 25% for the
     drift of every coordinate but the slow ones (lumbar and subtalar, 0.002 rad per frame), left
-    out here because they fail the acceptance: in the 20-seed x 200-frame study
-    (``bench/bench_noise.py --study 20 --study-model gait_calibrated``, docs/noise.md) their
-    median ratio is up to 1.30 (weakly determined: their increments are far below the marker
-    noise)."""
+    out here: weakly determined (their increments are far below the marker noise), on 2 seeds x
+    100 frames their median ratios scatter beyond 25% (subtalar 1.30 and 1.61 measured); the
+    20-seed x 200-frame study (``bench/bench_noise.py --study 20 --study-model
+    gait_calibrated``, docs/noise.md) holds them: subtalar 1.09 / 1.02, lumbar rotation 0.98."""
     import sys
     from pathlib import Path
 
