@@ -44,6 +44,18 @@ def linear_model() -> KinematicModel:
     ])
 
 
+def _draw(m, rng, x0, S0, R, V, T: int) -> np.ndarray:
+    """Measurements (T, nY) of the model's Brownian motion: x_1 ~ N(x0, S0), increments ~ N(0, R),
+    measurement noise ~ N(0, V)."""
+    x = rng.multivariate_normal(x0, S0)
+    Y = np.zeros((T, m.nY))
+    for t in range(T):
+        x = x + rng.multivariate_normal(np.zeros(m.nX), R)
+        Y[t] = (evaluate_residuals(m, np.zeros(m.nY), x, jacobian=False).prediction[0]
+                + rng.multivariate_normal(np.zeros(m.nR), V))
+    return Y
+
+
 def linear_trial(seed: int, T: int = 40, missing: float = 0.1):
     """A trial drawn from the model with diagonal S0, R, V (known noise), and those priors."""
     rng = np.random.default_rng(seed)
@@ -53,12 +65,7 @@ def linear_trial(seed: int, T: int = 40, missing: float = 0.1):
     R = np.diag(np.where(tv, rng.uniform(0.3, 3.0, m.nX), 0.0))
     V = np.diag(np.repeat(rng.uniform(0.3, 1.5, m.n_sensors), 3))
     x0 = rng.normal(size=m.nX)
-    x = rng.multivariate_normal(x0, S0)
-    Y = np.zeros((T, m.nY))
-    for t in range(T):
-        x = x + rng.multivariate_normal(np.zeros(m.nX), R)
-        Y[t] = (evaluate_residuals(m, np.zeros(m.nY), x, jacobian=False).prediction[0]
-                + rng.multivariate_normal(np.zeros(m.nR), V))
+    Y = _draw(m, rng, x0, S0, R, V, T)
     Y[rng.random(Y.shape) < missing] = np.nan
     return m, Y, Priors(x0, S0, R, V)
 
@@ -150,12 +157,7 @@ def slow_drift_trial(seed: int, T: int):
     r[m.state_names.index("reach.length.y")] = 0.01
     S0, R, V = np.diag(np.where(tv, 25.0, 4.0)), np.diag(r), np.eye(m.nR)
     x0 = rng.normal(size=m.nX)
-    x = rng.multivariate_normal(x0, S0)
-    Y = np.zeros((T, m.nY))
-    for t in range(T):
-        x = x + rng.multivariate_normal(np.zeros(m.nX), R)
-        Y[t] = (evaluate_residuals(m, np.zeros(m.nY), x, jacobian=False).prediction[0]
-                + rng.multivariate_normal(np.zeros(m.nR), V))
+    Y = _draw(m, rng, x0, S0, R, V, T)
     return m, Y, Priors(x0, S0, R, V)
 
 
