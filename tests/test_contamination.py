@@ -97,3 +97,37 @@ def test_arm_heavy_contamination_within_1_5x_of_clean(seed):
     assert flagged[:, [1, 3]].sum() <= 3
     gauss = _quiet_smooth(m, Y_bad, pr, GAUSSIAN)
     assert val.joint_angle_rmse(gauss.estimate, sim.X_true) > 5 * e_bad
+
+
+def test_blame_pruning_gives_the_answer_of_trying_every_set(monkeypatch):
+    """``reassign_blame`` skips a set of samples whose penalty alone reaches the best score so
+    far: on a contaminated arm (200 frames, 5% gross errors, one swap) every call made by the
+    smoother returns the same masks as trying every set (``prune=False``), with fewer
+    one-frame solves."""
+    from mocap_graph.graph import smoother as sm
+
+    m, sim, pr, Y_bad, truth = _case("arm", 1, 200, swaps=1)
+    real_reassign, real_solve = sm.reassign_blame, sm._solve_frame
+    solves = {True: 0, False: 0}
+    seen = []
+    mode = [True]
+
+    def counting_solve(*args, **kw):
+        solves[mode[0]] += 1
+        return real_solve(*args, **kw)
+
+    def checked(problem, Xp_list, w, masks, rule, prune=True):
+        mode[0] = False
+        full = real_reassign(problem, Xp_list, w, masks, rule, prune=False)
+        mode[0] = True
+        got = real_reassign(problem, Xp_list, w, masks, rule, prune=True)
+        seen.append(got[1])
+        assert got[1] == full[1]
+        assert all(np.array_equal(a, b) for a, b in zip(got[0], full[0]))
+        return got
+
+    monkeypatch.setattr(sm, "_solve_frame", counting_solve)
+    monkeypatch.setattr(sm, "reassign_blame", checked)
+    _quiet_smooth(m, Y_bad, pr)
+    assert seen, "the smoother never reassigned blame on this case"
+    assert 0 < solves[True] < solves[False], solves

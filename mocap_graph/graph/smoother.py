@@ -635,16 +635,24 @@ def prescreen(model: KinematicModel, Y: np.ndarray, rule: OutlierRejection | Non
 MAX_HYPOTHESES = 64
 
 
-def _frame_cost(problem: GraphProblem, i: int, t: int, x: np.ndarray, Xp: np.ndarray, w: np.ndarray,
-                drop: tuple[int, ...], jacobian: bool):
-    """Whitened residuals (and Jacobian on δx) of frame t of trial i alone, at state x (nPa,):
-    its measurements without the sensors ``drop``, the Brownian links to the neighbouring
-    frames (held at Xp) and, for the first frame, the prior."""
+def _frame_data(problem: GraphProblem, i: int, t: int, drop: tuple[int, ...]):
+    """Frame t of trial i without the sensors ``drop`` (1, nY) and its measurement whitening,
+    for :func:`_frame_cost` (the same for every state tried)."""
     m = problem.model
     Y = problem.Ys[i][t:t + 1].copy()
     for s in drop:
         Y[0, m.sensor_y_rows(s)] = np.nan
-    lin = problem.evaluate_block(Y, problem.whitening(Y), x[None, :], w, jacobian, robust=False)
+    return Y, problem.whitening(Y)
+
+
+def _frame_cost(problem: GraphProblem, i: int, t: int, x: np.ndarray, Xp: np.ndarray, w: np.ndarray,
+                drop: tuple[int, ...], jacobian: bool, data=None):
+    """Whitened residuals (and Jacobian on δx) of frame t of trial i alone, at state x (nPa,):
+    its measurements without the sensors ``drop``, the Brownian links to the neighbouring
+    frames (held at Xp) and, for the first frame, the prior. ``data``: :func:`_frame_data` of
+    (i, t, drop) when the caller has it."""
+    Y, whitening = data if data is not None else _frame_data(problem, i, t, drop)
+    lin = problem.evaluate_block(Y, whitening, x[None, :], w, jacobian, robust=False)
     es = [lin.e_meas[0]]
     As = [lin.A_meas[0]] if jacobian else []
     T = Xp.shape[0]
@@ -671,18 +679,19 @@ def _solve_frame(problem: GraphProblem, i: int, t: int, Xp: np.ndarray, w: np.nd
     """Frame t's state minimising :func:`_frame_cost` (Gauss-Newton with backtracking from the
     current state and from each neighbour's), and that cost ½‖e‖²."""
     T = Xp.shape[0]
+    data = _frame_data(problem, i, t, drop)
     best_x, best_F = Xp[t], np.inf
     for x in [Xp[t]] + [Xp[k] for k in (t - 1, t + 1) if 0 <= k < T]:
         with np.errstate(all="ignore"):
-            e, _ = _frame_cost(problem, i, t, x, Xp, w, drop, False)
+            e, _ = _frame_cost(problem, i, t, x, Xp, w, drop, False, data)
             F = 0.5 * float(e @ e)
             for _ in range(iterations):
-                e, A = _frame_cost(problem, i, t, x, Xp, w, drop, True)
+                e, A = _frame_cost(problem, i, t, x, Xp, w, drop, True, data)
                 dx = np.linalg.lstsq(A, -e, rcond=None)[0]
                 s, moved = 1.0, False
                 for _ in range(20):
                     xn = problem.retract_frame(x, s * dx)
-                    en, _ = _frame_cost(problem, i, t, xn, Xp, w, drop, False)
+                    en, _ = _frame_cost(problem, i, t, xn, Xp, w, drop, False, data)
                     Fn = 0.5 * float(en @ en)
                     if np.isfinite(Fn) and Fn <= F:
                         moved = True
@@ -700,7 +709,8 @@ def _solve_frame(problem: GraphProblem, i: int, t: int, Xp: np.ndarray, w: np.nd
 
 
 def reassign_blame(problem: GraphProblem, Xp_list: list[np.ndarray], w: np.ndarray,
-                   masks: list[np.ndarray], rule: OutlierRejection) -> tuple[list[np.ndarray], int]:
+                   masks: list[np.ndarray], rule: OutlierRejection,
+                   prune: bool = True) -> tuple[list[np.ndarray], int]:
     """Frame by frame, whether another choice of outliers explains the frame better.
 
     A frame's samples can conflict in more than one way: with a loose motion prior a pose can
@@ -710,8 +720,10 @@ def reassign_blame(problem: GraphProblem, Xp_list: list[np.ndarray], w: np.ndarr
     ``S`` left out (:func:`_solve_frame`: its measurements, the Brownian links to its
     neighbours held fixed, the prior on the first frame) and scored by that cost plus
     ``½ χ²_{n_s}(1 - tail)`` per sample left out (a sample left out costs what an inlier at the
-    gate would). The lowest score wins if the samples it keeps pass the gate. ``problem`` is
-    the data with nothing flagged. Returns the new masks and the number of frames changed."""
+    gate would). The lowest score wins if the samples it keeps pass the gate; with ``prune``
+    a set whose penalty alone reaches the best score so far is not solved (its score cannot be
+    lower, so the answer is that of trying every set, ``prune=False``). ``problem`` is the data
+    with nothing flagged. Returns the new masks and the number of frames changed."""
     from itertools import combinations
 
     from scipy.stats import chi2 as _chi2
@@ -732,6 +744,9 @@ def reassign_blame(problem: GraphProblem, Xp_list: list[np.ndarray], w: np.ndarr
                 continue
             best, best_score = None, np.inf
             for S in hyps:
+                penalty = 0.5 * float(np.sum(gate[list(S)]))
+                if prune and penalty >= best_score:  # its score F + penalty (F >= 0) cannot be lower
+                    continue
                 x, F = _solve_frame(problem, i, t, Xp, w, S)
                 lin = problem.evaluate_block(problem.Ys[i][t:t + 1], problem.whitening(problem.Ys[i][t:t + 1]),
                                              x[None, :], w, False, robust=False)
@@ -739,7 +754,7 @@ def reassign_blame(problem: GraphProblem, Xp_list: list[np.ndarray], w: np.ndarr
                 kept = [s for s in obs if s not in S]
                 if kept and np.any(u2[kept] > gate[kept]):
                     continue
-                score = F + 0.5 * float(np.sum(gate[list(S)]))
+                score = F + penalty
                 if score < best_score:
                     best, best_score = S, score
             if best is not None and set(best) != set(cur):
