@@ -646,12 +646,12 @@ def _frame_data(problem: GraphProblem, i: int, t: int, drop: tuple[int, ...]):
 
 
 def _frame_cost(problem: GraphProblem, i: int, t: int, x: np.ndarray, Xp: np.ndarray, w: np.ndarray,
-                drop: tuple[int, ...], jacobian: bool, data=None):
+                data, jacobian: bool):
     """Whitened residuals (and Jacobian on δx) of frame t of trial i alone, at state x (nPa,):
-    its measurements without the sensors ``drop``, the Brownian links to the neighbouring
-    frames (held at Xp) and, for the first frame, the prior. ``data``: :func:`_frame_data` of
-    (i, t, drop) when the caller has it."""
-    Y, whitening = data if data is not None else _frame_data(problem, i, t, drop)
+    its measurements ``data`` (:func:`_frame_data`: the frame without the sensors left out),
+    the Brownian links to the neighbouring frames (held at Xp) and, for the first frame, the
+    prior."""
+    Y, whitening = data
     lin = problem.evaluate_block(Y, whitening, x[None, :], w, jacobian, robust=False)
     es = [lin.e_meas[0]]
     As = [lin.A_meas[0]] if jacobian else []
@@ -683,15 +683,15 @@ def _solve_frame(problem: GraphProblem, i: int, t: int, Xp: np.ndarray, w: np.nd
     best_x, best_F = Xp[t], np.inf
     for x in [Xp[t]] + [Xp[k] for k in (t - 1, t + 1) if 0 <= k < T]:
         with np.errstate(all="ignore"):
-            e, _ = _frame_cost(problem, i, t, x, Xp, w, drop, False, data)
+            e, _ = _frame_cost(problem, i, t, x, Xp, w, data, False)
             F = 0.5 * float(e @ e)
             for _ in range(iterations):
-                e, A = _frame_cost(problem, i, t, x, Xp, w, drop, True, data)
+                e, A = _frame_cost(problem, i, t, x, Xp, w, data, True)
                 dx = np.linalg.lstsq(A, -e, rcond=None)[0]
                 s, moved = 1.0, False
                 for _ in range(20):
                     xn = problem.retract_frame(x, s * dx)
-                    en, _ = _frame_cost(problem, i, t, xn, Xp, w, drop, False, data)
+                    en, _ = _frame_cost(problem, i, t, xn, Xp, w, data, False)
                     Fn = 0.5 * float(en @ en)
                     if np.isfinite(Fn) and Fn <= F:
                         moved = True
