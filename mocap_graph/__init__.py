@@ -7,6 +7,8 @@ files to results) and :func:`run_study` (many subjects, on Dask). The original t
 :mod:`mocap_graph.compat`.
 """
 
+from . import _jit as _jit  # first: it tells numba where our kernels are cached (mocap_graph/_jit.py)
+from ._jit import compile_kernels as compile_kernels
 from .errors import DataNotFoundError as DataNotFoundError
 from .errors import DataShapeError as DataShapeError
 from .errors import FileFormatError as FileFormatError
@@ -73,5 +75,5 @@ __version__ = "0.1.0"
 
 from ._jit import check_kernel_cache as _check_kernel_cache  # noqa: E402
 
-_check_kernel_cache()  # stale cached kernels (an edited kinematics.py) are removed before use
+_check_kernel_cache()  # stale cached kernels are removed before use; old folders pruned
 del _check_kernel_cache

@@ -8,6 +8,14 @@ defines it. Our kernels call each other across modules (the filters' loop inline
 every folder holding our cached kernels with a hash of all kernel sources and the numba version,
 and removes our cached kernels from it when the stamp differs. It runs once, when the package is
 imported, before any kernel is loaded; it never touches other packages' cache files.
+
+Where the cache lives (:class:`KernelCacheLocator`): one folder per version of the kernel
+sources, ``<user cache>/mocap_graph/kernels-<hash>`` (``~/.cache/mocap_graph`` on Linux; under
+``$NUMBA_CACHE_DIR`` when that is set), whatever folder the package was imported from. numba
+validates a cached kernel by a hash of its source file's content, so the kernels compiled while
+the package is installed (:func:`compile_kernels`, run by ``pip install``'s build step; see
+``setup.py``) are the ones a later process loads, from an installed copy, the source tree or a
+notebook alike. When that folder cannot be written, numba's own locations are used.
 """
 
 from __future__ import annotations
@@ -16,20 +24,26 @@ import hashlib
 from pathlib import Path
 from typing import Any
 
-__all__ = ["check_kernel_cache", "kernel_dispatchers"]
+__all__ = ["check_kernel_cache", "compile_kernels", "kernel_cache_folder", "kernel_dispatchers"]
 
 #: modules that define numba kernels (relative to the package folder)
 KERNEL_MODULES = ("kinematics.py", "residuals.py", "filters.py", "manifold.py", "graph/marginals.py",
                   "graph/factors.py")
+#: hashed with the kernel modules: where the codes the kernels are handed are defined
+_HASHED_TOO = ("model.py",)
 _STAMP = "mocap_graph_kernels.sha256"
+_COMPLETE = "complete"  # written by compile_kernels once every warm-up part compiled
+_KEEP_FOLDERS = 4  # kernel folders of other source versions kept (most recently used first)
+_PKG = Path(__file__).resolve().parent
 
 
 def _sources_hash() -> str:
     import numba
+    import numpy
 
     pkg = Path(__file__).parent
-    h = hashlib.sha256(f"numba {numba.__version__}\n".encode())
-    for rel in KERNEL_MODULES:
+    h = hashlib.sha256(f"numba {numba.__version__}\nnumpy {numpy.__version__}\n".encode())
+    for rel in KERNEL_MODULES + _HASHED_TOO:
         try:
             h.update(rel.encode() + b"\n" + (pkg / rel).read_bytes())
         except OSError:
@@ -74,6 +88,12 @@ def check_kernel_cache() -> list[Path]:
                     p.unlink(missing_ok=True)
                     removed.append(p)
             f.write_text(stamp + "\n", encoding="ascii")
+        current = kernel_cache_folder()
+        if current.is_dir():
+            import os
+
+            os.utime(current)  # most recently used: kept by the pruning below
+            _prune_old_folders()
     except Exception:  # noqa: BLE001 - never let the cache check break an import
         return removed
     return removed
@@ -91,3 +111,187 @@ def kernels_cached() -> bool:
         return all(Path(d._cache._cache_file._index_path).exists() for d in kernels)
     except Exception:  # noqa: BLE001 - unknown: say nothing misleading
         return True
+
+
+# ----------------------------------------------------------------------------- where the cache lives
+def _cache_base() -> Path:
+    """``$NUMBA_CACHE_DIR/mocap_graph`` when set, else the user's cache folder for mocap_graph."""
+    from numba.core import config
+
+    if config.CACHE_DIR:
+        return Path(config.CACHE_DIR) / "mocap_graph"
+    from numba.misc.appdirs import AppDirs
+
+    return Path(AppDirs(appname="mocap_graph", appauthor=False).user_cache_dir)
+
+
+_FOLDER: Path | None = None
+
+
+def kernel_cache_folder() -> Path:
+    """The folder holding the kernels compiled from these sources (module docstring)."""
+    global _FOLDER
+    if _FOLDER is None:
+        _FOLDER = _cache_base() / f"kernels-{_sources_hash()[:16]}"
+    return _FOLDER
+
+
+def _file_hash(path: str) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def _make_locator() -> type:
+    from numba.core.caching import _CacheLocator, _SourceFileBackedLocatorMixin
+
+    class KernelCacheLocator(_SourceFileBackedLocatorMixin, _CacheLocator):
+        """numba cache locator for this package's kernels: :func:`kernel_cache_folder` plus the
+        module's folder inside the package (``graph/``), the same for every copy of the same
+        sources. Other packages' functions are left to numba's locators."""
+
+        def __init__(self, py_func, py_file):
+            self._py_file = py_file
+            self._lineno = py_func.__code__.co_firstlineno
+            rel = Path(py_file).resolve().parent.relative_to(_PKG)
+            self._cache_path = str(kernel_cache_folder() / rel)
+
+        def get_cache_path(self):
+            return self._cache_path
+
+        def get_source_stamp(self):
+            # the content, not the file's time (as numba >= 0.61 does): a copy of the same
+            # source file elsewhere, written at another time, finds the kernels compiled from it
+            return _file_hash(self._py_file)
+
+        @classmethod
+        def from_function(cls, py_func, py_file):
+            try:
+                Path(py_file).resolve().relative_to(_PKG)
+            except (ValueError, OSError):
+                return None
+            return super().from_function(py_func, py_file)  # None when not writable
+
+    return KernelCacheLocator
+
+
+def _register_locator() -> None:
+    """Put :class:`KernelCacheLocator` first in numba's list (before any kernel is defined:
+    ``mocap_graph/__init__.py`` imports this module first). Without numba's internals as expected,
+    numba's own locators are used."""
+    try:
+        from numba.core import caching
+
+        impl = getattr(caching, "CacheImpl", None) or getattr(caching, "_CacheImpl")  # numba < 0.61
+        if not any(getattr(c, "__name__", "") == "KernelCacheLocator" for c in impl._locator_classes):
+            impl._locator_classes.insert(0, _make_locator())
+    except Exception:  # noqa: BLE001 - the cache is an optimisation
+        pass
+
+
+def _prune_old_folders(keep: int = _KEEP_FOLDERS) -> list[Path]:
+    """Remove the kernel folders of other source versions beyond the ``keep`` most recently
+    used (each holds only our cache files). Returns the folders removed."""
+    import shutil
+
+    current = kernel_cache_folder()
+    try:
+        others = [p for p in current.parent.glob("kernels-*") if p.is_dir() and p != current]
+        others.sort(key=lambda p: p.stat().st_mtime, reverse=True)
+    except OSError:
+        return []
+    removed = []
+    for p in others[keep:]:
+        shutil.rmtree(p, ignore_errors=True)
+        removed.append(p)
+    return removed
+
+
+# ----------------------------------------------------------------------------- ahead of first use
+#: warm-up parts, each run in its own process by :func:`compile_kernels` (the filters' loop is
+#: the longest compilation; the graph solvers' kernels compile beside it)
+WARM_PARTS = ("filters", "graph")
+
+
+def _warm(part: str) -> None:
+    """Run ``part``'s estimators on short simulated trials: every kernel specialisation those
+    estimators use is compiled (or loaded) and cached. The 3-link arm (positions, quaternions,
+    hinges, slides) and the five-finger hand (a free base: manifold rotations) together reach
+    every kernel."""
+    import warnings
+
+    import numpy as np
+
+    import mocap_graph as mg
+
+    if part not in WARM_PARTS:
+        raise ValueError(f"unknown warm-up part {part!r}; expected one of {WARM_PARTS}")
+    arm, sim, pri = mg.simulate_three_link(12, 0)
+    hand, hsim, hpri = mg.simulate_five_finger_hand(12, 0)
+    with warnings.catch_warnings():  # a dozen frames fit nothing well
+        warnings.simplefilter("ignore")
+        for model, Y, priors in ((arm.model, sim.Y, pri), (hand.model, hsim.Y, hpri)):
+            if part == "filters":
+                mg.extended_kalman_filter(model, Y, priors)
+                mg.gauss_newton_filter(model, Y, priors)
+            else:
+                mg.forward_kinematics(model, np.zeros((2, model.nX)))
+                mg.smooth(model, Y, priors)
+                mg.estimate_incremental(model, Y, priors)
+
+
+def compile_kernels(jobs: int | None = None, *, force: bool = False, verbose: bool = False) -> Path:
+    """Compile (or check) every numba kernel the estimators use and cache them in
+    :func:`kernel_cache_folder`, so that later processes only load them (a first run then takes
+    seconds instead of about 1.5 minutes on 2 cores). ``pip install`` runs this in the package's
+    build step; call it yourself after an editable install, or on a cluster's login node before a
+    batch. The :data:`WARM_PARTS` run in ``jobs`` processes at once (default: up to 2, one per
+    core); a folder already marked complete returns at once unless ``force``. Returns the folder.
+    Raises ``RuntimeError`` (with the end of the child's error output) when a part fails.
+    """
+    import os
+    import subprocess
+    import sys
+    import time
+
+    from .errors import OptionError
+
+    if jobs is None:
+        jobs = max(1, min(len(WARM_PARTS), os.cpu_count() or 1))
+    if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
+        raise OptionError(f"compile_kernels: jobs must be a positive integer, got {jobs!r}")
+    folder = kernel_cache_folder()
+    done = folder / _COMPLETE
+    if done.exists() and not force:
+        if verbose:
+            print(f"mocap_graph: kernels already compiled in {folder}", file=sys.stderr, flush=True)
+        return folder
+    t0 = time.perf_counter()
+    if verbose:
+        print(f"mocap_graph: compiling the numba kernels into {folder} ({jobs} process"
+              f"{'es' if jobs > 1 else ''}; about a minute) ...", file=sys.stderr, flush=True)
+    code = ("import sys; sys.path.insert(0, {!r}); from mocap_graph._jit import _warm; _warm({!r})")
+    pending = list(WARM_PARTS)
+    running: list[tuple[str, subprocess.Popen]] = []
+    try:
+        while pending or running:
+            while pending and len(running) < jobs:
+                part = pending.pop(0)
+                cmd = [sys.executable, "-c", code.format(str(_PKG.parent), part)]
+                running.append((part, subprocess.Popen(cmd, stdout=subprocess.DEVNULL,
+                                                       stderr=subprocess.PIPE, text=True)))
+            part, proc = running.pop(0)
+            _, err = proc.communicate()
+            if proc.returncode != 0:
+                tail = "\n".join(err.strip().splitlines()[-5:])
+                raise RuntimeError(f"compile_kernels: the {part!r} warm-up failed "
+                                      f"(exit code {proc.returncode}):\n{tail}")
+    finally:
+        for _, proc in running:
+            proc.kill()
+            proc.wait()
+    done.write_text(" ".join(WARM_PARTS) + "\n", encoding="ascii")
+    if verbose:
+        print(f"mocap_graph: kernels compiled in {time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
+    return folder
+
+
+_register_locator()

@@ -90,7 +90,7 @@ def call_kernel(kernel: Any, *args: Any) -> Any:
     keeps their types) with Ctrl-C raised at once in numba's compiler (Python code), then run
     with a SIGINT deferred until it returns (:class:`_DeferredInterrupt`). For kernels whose
     first two arguments are per-frame arrays and whose calls take well under a second."""
-    if not kernel.signatures:
+    if not getattr(kernel, "signatures", True):
         with _DeferredInterrupt(immediate=True):
             kernel(args[0][:0], args[1][:0], *args[2:])
     with _DeferredInterrupt():

@@ -14,6 +14,8 @@ Commands:
   marker names, units and up axis reconciled, initial pose from the markers, the batch smoother
   (or the filter) on every trial with one calibration, outputs written to ``--out``.
 - ``compare MODEL DATA``: the Gauss-Newton filter and the smoother on one trial, side by side.
+- ``compile-kernels``: compile the numba kernels into the user's cache now
+  (:func:`mocap_graph._jit.compile_kernels`; ``pip install`` does it, an editable install does not).
 
 Tables go to stdout, progress to stderr (a bar when stderr is a terminal and ``tqdm`` is
 installed, plain lines otherwise). Exit codes: 0 success, 2 bad input or missing data (one
@@ -134,7 +136,8 @@ def _warm_up(model, Y, priors) -> None:
     from ._jit import kernels_cached
 
     if not kernels_cached():
-        _progress("first run: compiling the numba kernels (about 1.5 minutes on 2 cores; cached for later runs) ...")
+        _progress("first run: compiling the numba kernels (about 1.5 minutes on 2 cores, once; pip install "
+                  "does it ahead, an editable install does not: mocap-graph compile-kernels) ...")
     Yw = Y[:3]
     with warnings.catch_warnings():  # three frames fit nothing well: the real runs warn
         warnings.simplefilter("ignore", mg.MocapGraphWarning)
@@ -197,6 +200,14 @@ def _check_out(out: str) -> str:
     if not folder.is_dir():
         raise OptionError(f"--out {out}: the folder {folder} does not exist")
     return out if p.suffix else out + ".png"
+
+
+def cmd_compile_kernels(args: argparse.Namespace) -> int:
+    from ._jit import compile_kernels
+
+    folder = compile_kernels(args.jobs, force=args.force, verbose=True)
+    print(f"kernels cached in {folder}")
+    return EXIT_OK
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
@@ -668,6 +679,14 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--serial", action="store_true", help="run in this process, without Dask")
     b.add_argument("--retries", type=int, default=1, help="re-runs of a task that crashed or lost its worker")
     b.set_defaults(func=cmd_batch)
+    k = sub.add_parser("compile-kernels", help="compile the numba kernels now (pip install does it)",
+                       description="Compile every numba kernel the estimators use into the user's "
+                                   "kernel cache, so that later runs only load them. pip install runs "
+                                   "this in its build step; use it after an editable install, or on a "
+                                   "cluster's login node before a batch.")
+    k.add_argument("--jobs", type=int, default=None, help="processes at once (default: up to 2, one per core)")
+    k.add_argument("--force", action="store_true", help="compile again even if the cache is marked complete")
+    k.set_defaults(func=cmd_compile_kernels)
     return p
 
 

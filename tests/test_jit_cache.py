@@ -40,3 +40,78 @@ def test_stale_kernel_cache_is_removed_and_a_fresh_one_kept(tmp_path):
     assert not list(folder.glob("kinematics.*.nb[ic]"))
     assert other.exists()
     assert stamp.read_text(encoding="ascii").strip() != "0" * 64
+
+
+def test_a_copy_of_the_package_elsewhere_loads_the_kernels_compiled_by_another(tmp_path):
+    """The kernel cache folder depends on the sources, not on where the package was imported
+    from (an installed copy, the source tree, the build step's copy): a copy of the package in
+    another folder finds the forward kinematics compiled by the first and compiles nothing."""
+    import shutil
+
+    import mocap_graph
+
+    cache = tmp_path / "cache"
+    code = ("import numpy as np, mocap_graph as mg\n"
+            "from mocap_graph.kinematics import _forward_batch\n"
+            "arm = mg.three_link_arm()\n"
+            "mg.forward_kinematics(arm.model, np.zeros((2, arm.model.nX)))\n"
+            "s = _forward_batch.stats\n"
+            "print(mg.__file__, _forward_batch._cache._cache_path, sum(s.cache_hits.values()), sum(s.cache_misses.values()))\n")
+    first = _run(code, cache).split()
+    copy = tmp_path / "elsewhere"
+    shutil.copytree(Path(mocap_graph.__file__).parent, copy / "mocap_graph",
+                    ignore=shutil.ignore_patterns("__pycache__"))
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(cache), PYTHONPATH=str(copy))
+    second = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                            timeout=600, check=True, cwd=str(copy)).stdout.split()
+    assert Path(second[0]).parent == copy / "mocap_graph"  # really the copy
+    assert first[1] == second[1]  # the same cache folder
+    assert Path(first[1]).parent == cache / "mocap_graph"
+    assert first[2:] == ["0", "1"]  # compiled once by the first ...
+    assert second[2:] == ["1", "0"]  # ... and loaded by the copy
+
+
+def test_old_kernel_folders_are_pruned_and_nothing_else_touched(tmp_path):
+    base = tmp_path / "mocap_graph"
+    base.mkdir()
+    old = []
+    for k in range(6):
+        p = base / f"kernels-{k:016x}"
+        p.mkdir()
+        (p / "x.f-1.py311.nbi").write_bytes(b"x")
+        os.utime(p, (1e9 + k, 1e9 + k))  # k = 0 the least recently used
+        old.append(p)
+    keep = base / "notes"
+    keep.mkdir()
+    _run("import mocap_graph\n", tmp_path)
+    left = sorted(p.name for p in base.iterdir())
+    from mocap_graph._jit import _KEEP_FOLDERS
+
+    assert [p.exists() for p in old] == [k >= 6 - _KEEP_FOLDERS for k in range(6)]
+    assert keep.exists()
+    assert len([n for n in left if n.startswith("kernels-")]) == _KEEP_FOLDERS + 1  # + the current one
+
+
+def test_compile_kernels_checks_jobs_and_returns_at_once_when_complete(tmp_path, monkeypatch):
+    import subprocess as sp
+
+    import pytest
+
+    from mocap_graph import _jit
+    from mocap_graph.errors import OptionError
+
+    for bad in (0, -1, 1.5, True, "2"):
+        with pytest.raises(OptionError, match="jobs"):
+            _jit.compile_kernels(bad)
+    folder = tmp_path / "kernels-test"
+    folder.mkdir()
+    (folder / _jit._COMPLETE).write_text("filters graph\n")
+    monkeypatch.setattr(_jit, "_FOLDER", folder)
+
+    def no_child(*a, **k):
+        raise AssertionError("a complete cache started a compilation")
+
+    monkeypatch.setattr(sp, "Popen", no_child)
+    assert _jit.compile_kernels() == folder
+    with pytest.raises(AssertionError, match="complete cache"):
+        _jit.compile_kernels(force=True)
