@@ -118,8 +118,9 @@ def _cache_base() -> Path:
     """``$NUMBA_CACHE_DIR/mocap_graph`` when set, else the user's cache folder for mocap_graph."""
     from numba.core import config
 
-    if config.CACHE_DIR:
-        return Path(config.CACHE_DIR) / "mocap_graph"
+    user_dir = getattr(config, "CACHE_DIR", "")  # numba's reading of NUMBA_CACHE_DIR
+    if user_dir:
+        return Path(user_dir) / "mocap_graph"
     from numba.misc.appdirs import AppDirs
 
     return Path(AppDirs(appname="mocap_graph", appauthor=False).user_cache_dir)
@@ -206,9 +207,12 @@ def _prune_old_folders(keep: int = _KEEP_FOLDERS) -> list[Path]:
 
 
 # ----------------------------------------------------------------------------- ahead of first use
-#: warm-up parts, each run in its own process by :func:`compile_kernels` (the filters' loop is
-#: the longest compilation; the graph solvers' kernels compile beside it)
-WARM_PARTS = ("filters", "graph")
+#: what :func:`compile_kernels` runs, in this order, in one child process. The smoother's
+#: candidate starts run the filters, so "graph" compiles nearly everything and "filters" then
+#: only loads (measured, empty cache, 2 cores: graph 59 s then filters 3 s; the other order
+#: 62 s + 13 s). Two processes at once duplicate that shared compilation: 80 s wall, 132 s CPU,
+#: against 71 s and 70 s in one process.
+WARM_PARTS = ("graph", "filters")
 
 
 def _warm(part: str) -> None:
@@ -238,26 +242,19 @@ def _warm(part: str) -> None:
                 mg.estimate_incremental(model, Y, priors)
 
 
-def compile_kernels(jobs: int | None = None, *, force: bool = False, verbose: bool = False) -> Path:
+def compile_kernels(*, force: bool = False, verbose: bool = False) -> Path:
     """Compile (or check) every numba kernel the estimators use and cache them in
     :func:`kernel_cache_folder`, so that later processes only load them (a first run then takes
-    seconds instead of about 1.5 minutes on 2 cores). ``pip install`` runs this in the package's
-    build step; call it yourself after an editable install, or on a cluster's login node before a
-    batch. The :data:`WARM_PARTS` run in ``jobs`` processes at once (default: up to 2, one per
-    core); a folder already marked complete returns at once unless ``force``. Returns the folder.
-    Raises ``RuntimeError`` (with the end of the child's error output) when a part fails.
+    seconds instead of about a minute more). ``pip install`` runs this in the package's build
+    step; call it yourself after an editable install, or on a cluster's login node before a
+    batch. The :data:`WARM_PARTS` run in one child process (the caller's state is untouched); a
+    folder already marked complete returns at once unless ``force``. Returns the folder. Raises
+    ``RuntimeError`` (with the end of the child's error output) when the child fails.
     """
-    import os
     import subprocess
     import sys
     import time
 
-    from .errors import OptionError
-
-    if jobs is None:
-        jobs = max(1, min(len(WARM_PARTS), os.cpu_count() or 1))
-    if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
-        raise OptionError(f"compile_kernels: jobs must be a positive integer, got {jobs!r}")
     folder = kernel_cache_folder()
     done = folder / _COMPLETE
     if done.exists() and not force:
@@ -266,28 +263,22 @@ def compile_kernels(jobs: int | None = None, *, force: bool = False, verbose: bo
         return folder
     t0 = time.perf_counter()
     if verbose:
-        print(f"mocap_graph: compiling the numba kernels into {folder} ({jobs} process"
-              f"{'es' if jobs > 1 else ''}; about a minute) ...", file=sys.stderr, flush=True)
-    code = ("import sys; sys.path.insert(0, {!r}); from mocap_graph._jit import _warm; _warm({!r})")
-    pending = list(WARM_PARTS)
-    running: list[tuple[str, subprocess.Popen]] = []
+        print(f"mocap_graph: compiling the numba kernels into {folder} (about a minute on 2 cores) ...",
+              file=sys.stderr, flush=True)
+    code = (f"import sys; sys.path.insert(0, {str(_PKG.parent)!r}); from mocap_graph._jit import _warm; "
+            f"[_warm(p) for p in {WARM_PARTS!r}]")
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True)
     try:
-        while pending or running:
-            while pending and len(running) < jobs:
-                part = pending.pop(0)
-                cmd = [sys.executable, "-c", code.format(str(_PKG.parent), part)]
-                running.append((part, subprocess.Popen(cmd, stdout=subprocess.DEVNULL,
-                                                       stderr=subprocess.PIPE, text=True)))
-            part, proc = running.pop(0)
-            _, err = proc.communicate()
-            if proc.returncode != 0:
-                tail = "\n".join(err.strip().splitlines()[-5:])
-                raise RuntimeError(f"compile_kernels: the {part!r} warm-up failed "
-                                      f"(exit code {proc.returncode}):\n{tail}")
+        _, err = proc.communicate()
     finally:
-        for _, proc in running:
+        if proc.poll() is None:  # interrupted: do not leave the child compiling
             proc.kill()
             proc.wait()
+    if proc.returncode != 0:
+        tail = "\n".join(err.strip().splitlines()[-5:])
+        raise RuntimeError(f"compile_kernels: the warm-up run failed (exit code {proc.returncode}):\n{tail}")
+    folder.mkdir(parents=True, exist_ok=True)
     done.write_text(" ".join(WARM_PARTS) + "\n", encoding="ascii")
     if verbose:
         print(f"mocap_graph: kernels compiled in {time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)

@@ -205,7 +205,7 @@ def _check_out(out: str) -> str:
 def cmd_compile_kernels(args: argparse.Namespace) -> int:
     from ._jit import compile_kernels
 
-    folder = compile_kernels(args.jobs, force=args.force, verbose=True)
+    folder = compile_kernels(force=args.force, verbose=True)
     print(f"kernels cached in {folder}")
     return EXIT_OK
 
@@ -684,7 +684,6 @@ def build_parser() -> argparse.ArgumentParser:
                                    "kernel cache, so that later runs only load them. pip install runs "
                                    "this in its build step; use it after an editable install, or on a "
                                    "cluster's login node before a batch.")
-    k.add_argument("--jobs", type=int, default=None, help="processes at once (default: up to 2, one per core)")
     k.add_argument("--force", action="store_true", help="compile again even if the cache is marked complete")
     k.set_defaults(func=cmd_compile_kernels)
     return p

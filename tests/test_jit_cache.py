@@ -92,17 +92,13 @@ def test_old_kernel_folders_are_pruned_and_nothing_else_touched(tmp_path):
     assert len([n for n in left if n.startswith("kernels-")]) == _KEEP_FOLDERS + 1  # + the current one
 
 
-def test_compile_kernels_checks_jobs_and_returns_at_once_when_complete(tmp_path, monkeypatch):
+def test_compile_kernels_returns_at_once_when_the_folder_is_complete(tmp_path, monkeypatch):
     import subprocess as sp
 
     import pytest
 
     from mocap_graph import _jit
-    from mocap_graph.errors import OptionError
 
-    for bad in (0, -1, 1.5, True, "2"):
-        with pytest.raises(OptionError, match="jobs"):
-            _jit.compile_kernels(bad)
     folder = tmp_path / "kernels-test"
     folder.mkdir()
     (folder / _jit._COMPLETE).write_text("filters graph\n")
@@ -115,3 +111,16 @@ def test_compile_kernels_checks_jobs_and_returns_at_once_when_complete(tmp_path,
     assert _jit.compile_kernels() == folder
     with pytest.raises(AssertionError, match="complete cache"):
         _jit.compile_kernels(force=True)
+
+
+def test_compile_kernels_reports_a_failed_warm_up_and_marks_nothing_complete(tmp_path, monkeypatch):
+    import pytest
+
+    from mocap_graph import _jit
+
+    folder = tmp_path / "kernels-test"
+    monkeypatch.setattr(_jit, "_FOLDER", folder)
+    monkeypatch.setattr(_jit, "WARM_PARTS", ("no-such-part",))  # the child's _warm rejects it
+    with pytest.raises(RuntimeError, match="unknown warm-up part 'no-such-part'"):
+        _jit.compile_kernels()
+    assert not (folder / _jit._COMPLETE).exists()
