@@ -635,77 +635,286 @@ def prescreen(model: KinematicModel, Y: np.ndarray, rule: OutlierRejection | Non
 MAX_HYPOTHESES = 64
 
 
-def _frame_data(problem: GraphProblem, i: int, t: int, drop: tuple[int, ...]):
-    """Frame t of trial i without the sensors ``drop`` (1, nY) and its measurement whitening,
-    for :func:`_frame_cost` (the same for every state tried)."""
+def _frame_data(problem: GraphProblem, Y: np.ndarray, drops: list[tuple[int, ...]]):
+    """Frames ``Y`` (n, nY) (one row per candidate) with row r's sensors ``drops[r]`` set to
+    missing, and their measurement whitening, for :func:`_frame_cost` (the same for every
+    state tried)."""
     m = problem.model
-    Y = problem.Ys[i][t:t + 1].copy()
-    for s in drop:
-        Y[0, m.sensor_y_rows(s)] = np.nan
+    Y = Y.copy()
+    for r, S in enumerate(drops):
+        for s in S:
+            Y[r, m.sensor_y_rows(s)] = np.nan
     return Y, problem.whitening(Y)
 
 
-def _frame_cost(problem: GraphProblem, i: int, t: int, x: np.ndarray, Xp: np.ndarray, w: np.ndarray,
-                data, jacobian: bool):
-    """Whitened residuals (and Jacobian on δx) of frame t of trial i alone, at state x (nPa,):
-    its measurements ``data`` (:func:`_frame_data`: the frame without the sensors left out),
-    the Brownian links to the neighbouring frames (held at Xp) and, for the first frame, the
-    prior."""
+def _whitening_rows(whitening, rows: np.ndarray):
+    """The rows ``rows`` of a whitening from :meth:`GraphProblem.whitening`."""
+    scale, M = whitening
+    return (None if scale is None else scale[rows], None if M is None else M[rows])
+
+
+@dataclass(eq=False)
+class _FrameLinks:
+    """What holds a candidate's frame in place besides its measurements, one row per candidate:
+    the neighbouring frames' states ``prev`` / ``nxt`` (n, nPa) (any finite state where
+    ``has_prev`` / ``has_next`` (n,) is False) and ``first`` (n,): the frame is its trial's first
+    (its prior applies)."""
+
+    prev: np.ndarray
+    has_prev: np.ndarray
+    nxt: np.ndarray
+    has_next: np.ndarray
+    first: np.ndarray
+
+    def __getitem__(self, rows: np.ndarray) -> _FrameLinks:
+        return _FrameLinks(self.prev[rows], self.has_prev[rows], self.nxt[rows], self.has_next[rows],
+                           self.first[rows])
+
+
+def _brownian_pairs(problem: GraphProblem, a: np.ndarray, b: np.ndarray, jacobian: bool):
+    """Whitened Brownian residuals ``L_Q⁻¹ (b_r ⊖ a_r)`` (n, nPa) of stacked pairs of states
+    ``a``, ``b`` (n, nPa) (:meth:`GraphProblem.brownian` on the interleaved sequence
+    a_0, b_0, a_1, b_1, …, every other link), and with ``jacobian`` the blocks on δa and δb
+    (n, nPa, nPa)."""
+    seq = np.empty((2 * a.shape[0], a.shape[1]))
+    seq[0::2], seq[1::2] = a, b
+    out = problem.brownian(seq, jacobian)
+    if not jacobian:
+        return out[0::2]
+    return out[0][0::2], out[1][0::2], out[2][0::2]
+
+
+def _frame_cost(problem: GraphProblem, x: np.ndarray, w: np.ndarray, data, links: _FrameLinks,
+                jacobian: bool):
+    """Whitened residuals e (n, nR + 3 nPa) (and Jacobians on δx (n, nR + 3 nPa, nPa)) of n
+    candidates, each one frame alone at its state x[r] (n, nPa): its measurements ``data``
+    (:func:`_frame_data`: the frame without the samples left out), the Brownian links to the
+    neighbouring frames (held at ``links``) and, on a trial's first frame, the prior. A term a
+    candidate does not have (no previous frame, no next frame, not the first frame) is zero rows,
+    so ``½‖e_r‖²`` is that frame's cost."""
     Y, whitening = data
-    lin = problem.evaluate_block(Y, whitening, x[None, :], w, jacobian, robust=False)
-    es = [lin.e_meas[0]]
-    As = [lin.A_meas[0]] if jacobian else []
-    T = Xp.shape[0]
-    if problem.nPa and t > 0:
-        out = problem.brownian(np.stack([Xp[t - 1], x]), jacobian)
-        es.append(out[0][0] if jacobian else out[0])
+    lin = problem.evaluate_block(Y, whitening, x, w, jacobian, robust=False)
+    es = [lin.e_meas]
+    As = [lin.A_meas] if jacobian else []
+    n, npa = x.shape
+    if npa:
+        # the link from the previous frame, on δx as the second of the pair; to the next frame,
+        # on δx as the first
+        for other, has, x_is_b in ((links.prev, links.has_prev, True), (links.nxt, links.has_next, False)):
+            a, b = (other, x) if x_is_b else (x, other)
+            out = _brownian_pairs(problem, a, b, jacobian)
+            e = out[0] if jacobian else out
+            es.append(np.where(has[:, None], e, 0.0))
+            if jacobian:
+                As.append(np.where(has[:, None, None], out[2] if x_is_b else out[1], 0.0))
+        e_c = np.zeros((n, npa))
+        A_c = np.zeros((n, npa, npa))
+        for r in np.flatnonzero(links.first):  # one per trial's first frame: few
+            e_c[r] = problem.prior_terms(x[r], w)[1]
+            if jacobian:
+                A_c[r] = problem.prior_jacobians(x[r], w)[1]
+        es.append(e_c)
         if jacobian:
-            As.append(out[2][0])
-    if problem.nPa and t < T - 1:
-        out = problem.brownian(np.stack([x, Xp[t + 1]]), jacobian)
-        es.append(out[0][0] if jacobian else out[0])
-        if jacobian:
-            As.append(out[1][0])
-    if problem.nPa and t == 0:
-        es.append(problem.prior_terms(x, w)[1])
-        if jacobian:
-            As.append(problem.prior_jacobians(x, w)[1])
-    e = np.concatenate(es)
-    return (e, np.concatenate(As, axis=0)) if jacobian else (e, None)
+            As.append(A_c)
+    e = np.concatenate(es, axis=1)
+    return (e, np.concatenate(As, axis=1)) if jacobian else (e, None)
 
 
-def _solve_frame(problem: GraphProblem, i: int, t: int, Xp: np.ndarray, w: np.ndarray,
-                 drop: tuple[int, ...], iterations: int = 15) -> tuple[np.ndarray, float]:
-    """Frame t's state minimising :func:`_frame_cost` (Gauss-Newton with backtracking from the
-    current state and from each neighbour's), and that cost ½‖e‖²."""
-    T = Xp.shape[0]
-    data = _frame_data(problem, i, t, drop)
-    best_x, best_F = Xp[t], np.inf
-    for x in [Xp[t]] + [Xp[k] for k in (t - 1, t + 1) if 0 <= k < T]:
-        with np.errstate(all="ignore"):
-            e, _ = _frame_cost(problem, i, t, x, Xp, w, data, False)
-            F = 0.5 * float(e @ e)
-            for _ in range(iterations):
-                e, A = _frame_cost(problem, i, t, x, Xp, w, data, True)
-                dx = np.linalg.lstsq(A, -e, rcond=None)[0]
-                s, moved = 1.0, False
-                for _ in range(20):
-                    xn = problem.retract_frame(x, s * dx)
-                    en, _ = _frame_cost(problem, i, t, xn, Xp, w, data, False)
-                    Fn = 0.5 * float(en @ en)
-                    if np.isfinite(Fn) and Fn <= F:
-                        moved = True
-                        break
-                    s *= 0.5
-                if not moved:
+def _lstsq_rows(A: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Per row the minimum-norm least-squares solution of ``A_r x = b_r``: A (n, m, k), b (n, m)
+    -> (n, k), by SVD with ``np.linalg.lstsq``'s cut-off (singular values up to
+    ``eps · max(m, k) · σ_max`` are zero)."""
+    U, sv, Vt = np.linalg.svd(A, full_matrices=False)
+    cut = np.finfo(float).eps * max(A.shape[1], A.shape[2]) * sv[:, :1]
+    inv = np.divide(1.0, sv, out=np.zeros_like(sv), where=sv > cut)
+    c = np.einsum("nmk,nm->nk", U, b) * inv
+    return np.einsum("nkj,nk->nj", Vt, c)
+
+
+def _half_norm2(e: np.ndarray) -> np.ndarray:
+    """½‖e_r‖² per row of e (n, m)."""
+    return 0.5 * np.einsum("nm,nm->n", e, e)
+
+
+def _solve_frame(problem: GraphProblem, w: np.ndarray, data, links: _FrameLinks, X_start: np.ndarray,
+                 iterations: int = 15) -> tuple[np.ndarray, np.ndarray]:
+    """Each candidate's frame state minimising its :func:`_frame_cost` from its start
+    ``X_start`` (n, nPa), and that cost ½‖e‖² (n,): Gauss-Newton, vectorised over candidates.
+
+    Per candidate and iteration: the step ``dx = argmin ‖A dx + e‖`` (:func:`_lstsq_rows`), then
+    backtracking ``x ⊕ s·dx``, ``s = 1, ½, …`` (at most 20 trials) to the first ``F_new ≤ F``
+    (finite); a candidate stops when no trial is accepted, when the accepted decrease is at most
+    ``1e-9 · max(1, F)``, or after ``iterations``; a stopped candidate is not evaluated again."""
+    x = np.array(X_start, dtype=float, copy=True)
+    with np.errstate(all="ignore"):
+        F = _half_norm2(_frame_cost(problem, x, w, data, links, False)[0])
+        if not problem.nPa:
+            return x, F  # nothing to move: the step is empty
+        active = np.ones(x.shape[0], dtype=bool)
+        for _ in range(iterations):
+            a = np.flatnonzero(active)
+            if not a.size:
+                break
+            data_a = (data[0][a], _whitening_rows(data[1], a))
+            links_a = links[a]
+            e, A = _frame_cost(problem, x[a], w, data_a, links_a, True)
+            finite = np.isfinite(e).all(axis=1) & np.isfinite(A).all(axis=(1, 2))
+            dx = np.zeros((a.size, problem.nPa))
+            if finite.any():
+                dx[finite] = _lstsq_rows(A[finite], -e[finite])
+            x_new, F_new = x[a].copy(), np.full(a.size, np.inf)
+            moved = np.zeros(a.size, dtype=bool)
+            s = np.ones(a.size)
+            pend = np.flatnonzero(finite)  # a non-finite Jacobian: no step (the candidate stops)
+            for _ in range(20):
+                if not pend.size:
                     break
-                done = F - Fn <= 1e-9 * max(1.0, F)
-                x, F = xn, Fn
-                if done:
-                    break
-        if F < best_F:
-            best_x, best_F = x, F
+                xt = problem.retract_frame(x[a[pend]], s[pend, None] * dx[pend])
+                sub = a[pend]
+                Ft = _half_norm2(_frame_cost(problem, xt, w, (data[0][sub], _whitening_rows(data[1], sub)),
+                                             links[sub], False)[0])
+                ok = np.isfinite(Ft) & (Ft <= F[sub])
+                x_new[pend[ok]], F_new[pend[ok]], moved[pend[ok]] = xt[ok], Ft[ok], True
+                s[pend[~ok]] *= 0.5
+                pend = pend[~ok]
+            mv = np.flatnonzero(moved)
+            done = F[a[mv]] - F_new[mv] <= 1e-9 * np.maximum(1.0, F[a[mv]])
+            x[a[mv]], F[a[mv]] = x_new[mv], F_new[mv]
+            active[a[~moved]] = False
+            active[a[mv[done]]] = False
+    return x, F
+
+
+#: Candidates (frame, set, start) solved per call of :func:`_solve_frame` at most: memory stays
+#: bounded (the Jacobians are (n, nR + 3 nPa, nPa)).
+BLAME_BATCH = 4096
+
+
+@dataclass(eq=False)
+class _BlameSets:
+    """The sets of samples tried in one wave, one row per (trial, frame, set): ``trial``,
+    ``frame`` (n,), ``drops`` (the sets) and ``penalty`` (n,) ``½ Σ_{s∈S} χ²_{n_s}(1 - tail)``."""
+
+    trial: np.ndarray
+    frame: np.ndarray
+    drops: list[tuple[int, ...]]
+    penalty: np.ndarray
+
+
+def _solve_sets(problem: GraphProblem, Xp_list: list[np.ndarray], w: np.ndarray,
+                sets: _BlameSets) -> tuple[np.ndarray, np.ndarray]:
+    """Per set its frame's state (n, nPa) and cost F (n,) with the set left out: the lowest over
+    the starts (the frame's current state, then the previous and the next frame's; the first
+    lowest wins; ``F = inf`` and the current state if none is finite). All candidates are solved
+    together by :func:`_solve_frame`, :data:`BLAME_BATCH` at a time."""
+    n, npa = sets.frame.size, problem.nPa
+    T = np.array([Xp_list[i].shape[0] for i in sets.trial], dtype=np.int64)
+    cur = np.stack([Xp_list[i][t] for i, t in zip(sets.trial, sets.frame)]) if n else np.zeros((0, npa))
+    has_prev, has_next = sets.frame > 0, sets.frame < T - 1
+    prev = np.stack([Xp_list[i][t - 1] if t > 0 else Xp_list[i][t] for i, t in zip(sets.trial, sets.frame)]) if n else cur
+    nxt = np.stack([Xp_list[i][t + 1] if t < T_i - 1 else Xp_list[i][t]
+                    for i, t, T_i in zip(sets.trial, sets.frame, T)]) if n else cur
+    Y = np.stack([problem.Ys[i][t] for i, t in zip(sets.trial, sets.frame)]) if n else np.zeros((0, problem.model.nY))
+    # candidates: every set from its current state, then from each neighbour's
+    owner = np.concatenate([np.arange(n), np.flatnonzero(has_prev), np.flatnonzero(has_next)])
+    X_start = np.concatenate([cur, prev[has_prev], nxt[has_next]])
+    order = np.argsort(owner, kind="stable")  # a set's candidates together, in start order
+    owner, X_start = owner[order], X_start[order]
+    links_all = _FrameLinks(prev, has_prev, nxt, has_next, sets.frame == 0)
+    drops = sets.drops
+    X_end = np.empty_like(X_start)
+    F_end = np.empty(owner.size)
+    for lo in range(0, owner.size, BLAME_BATCH):
+        c = owner[lo:lo + BLAME_BATCH]
+        data = _frame_data(problem, Y[c], [drops[r] for r in c])
+        X_end[lo:lo + BLAME_BATCH], F_end[lo:lo + BLAME_BATCH] = _solve_frame(problem, w, data, links_all[c],
+                                                                              X_start[lo:lo + BLAME_BATCH])
+    best_x, best_F = cur.copy(), np.full(n, np.inf)
+    for k in range(owner.size):  # in start order: strictly lower replaces (the first lowest wins)
+        r = owner[k]
+        if F_end[k] < best_F[r]:
+            best_x[r], best_F[r] = X_end[k], F_end[k]
     return best_x, best_F
+
+
+def _blame_frames(problem: GraphProblem, masks: list[np.ndarray]) -> list[np.ndarray]:
+    """Per trial the frames :func:`reassign_blame` re-solves: where a sensor other than a marker
+    was flagged."""
+    m = problem.model
+    is_pos = np.array([m.sensor[s] == SensorType.POSITION for s in m.sensor_segments], dtype=bool)
+    return [np.flatnonzero((mk & ~is_pos[None, :]).any(axis=1)) for mk in masks]
+
+
+def _reassign(problem: GraphProblem, Xp_list: list[np.ndarray], w: np.ndarray, masks: list[np.ndarray],
+              frames: list[np.ndarray], rule: OutlierRejection, prune: bool = True) -> tuple[list[np.ndarray], int]:
+    """:func:`reassign_blame` on the given frames (per trial, (k,) frame indices).
+
+    The sets are tried in waves of equal size (1 sample left out, then 2, …), each wave for all
+    frames at once; in each frame the sets are judged in the order of the one-at-a-time search
+    (size, then ``itertools.combinations`` order), so the winner is the first lowest score among
+    the sets whose kept samples pass the gate. With ``prune``, a set whose penalty reaches its
+    frame's best score after the earlier waves is not solved: its score ``F + penalty``
+    (``F ≥ 0``) is not lower than that best, which an earlier set holds, so the answer is that of
+    ``prune=False``."""
+    from itertools import combinations
+
+    from scipy.stats import chi2 as _chi2
+
+    m = problem.model
+    rows = np.diff(np.append(m.r_start, m.nR))
+    gate = _chi2.isf(rule.tail, rows)
+    out = [mk.copy() for mk in masks]
+    # the frames to judge: (trial, frame, current set, observed samples, sets by size)
+    todo = []
+    for i, (Xp, mk) in enumerate(zip(Xp_list, masks)):
+        if not len(frames[i]):
+            continue
+        observed = _sample_chi2(problem, i, Xp, w)[1]
+        for t in (int(f) for f in frames[i]):
+            cur = tuple(int(s) for s in np.flatnonzero(mk[t]))
+            obs = [int(s) for s in np.flatnonzero(observed[t])]
+            by_size = [list(combinations(obs, k)) for k in range(1, len(cur) + 1)]
+            n_hyps = sum(len(h) for h in by_size)
+            if n_hyps > MAX_HYPOTHESES or not n_hyps:
+                continue
+            todo.append((i, t, cur, obs, by_size))
+    best: list[tuple[int, ...] | None] = [None] * len(todo)
+    best_score = np.full(len(todo), np.inf)
+    for k in range(max((len(f[4]) for f in todo), default=0)):
+        owner, drops = [], []
+        for j, (i, t, cur, obs, by_size) in enumerate(todo):
+            for S in by_size[k] if k < len(by_size) else []:
+                if prune and 0.5 * float(np.sum(gate[list(S)])) >= best_score[j]:
+                    continue  # its score F + penalty (F >= 0) cannot be lower
+                owner.append(j)
+                drops.append(S)
+        if not owner:
+            continue
+        own = np.array(owner, dtype=np.int64)
+        sets = _BlameSets(np.array([todo[j][0] for j in owner], dtype=np.int64),
+                          np.array([todo[j][1] for j in owner], dtype=np.int64), drops,
+                          np.array([0.5 * float(np.sum(gate[list(S)])) for S in drops]))
+        x, F = _solve_sets(problem, Xp_list, w, sets)
+        # the gate on the kept samples, at the state found, with the frame's full data
+        Y = np.stack([problem.Ys[todo[j][0]][todo[j][1]] for j in owner])
+        lin = problem.evaluate_block(Y, problem.whitening(Y), x, w, False, robust=False)
+        u2 = np.add.reduceat(lin.e_meas**2, m.r_start, axis=1)
+        for r, j in enumerate(own):
+            S = drops[r]
+            kept = [s for s in todo[j][3] if s not in S]
+            if kept and np.any(u2[r, kept] > gate[kept]):
+                continue
+            score = F[r] + sets.penalty[r]
+            if score < best_score[j]:
+                best[j], best_score[j] = S, score
+    changed = 0
+    for j, (i, t, cur, _, _) in enumerate(todo):
+        S_best = best[j]
+        if S_best is not None and set(S_best) != set(cur):
+            out[i][t] = False
+            out[i][t, list(S_best)] = True
+            changed += 1
+    return out, changed
 
 
 def reassign_blame(problem: GraphProblem, Xp_list: list[np.ndarray], w: np.ndarray,
@@ -718,50 +927,16 @@ def reassign_blame(problem: GraphProblem, Xp_list: list[np.ndarray], w: np.ndarr
     each frame where a sensor other than a marker was flagged, every set ``S`` of at most as
     many of that frame's observed samples is tried: the frame's state alone is solved with
     ``S`` left out (:func:`_solve_frame`: its measurements, the Brownian links to its
-    neighbours held fixed, the prior on the first frame) and scored by that cost plus
-    ``½ χ²_{n_s}(1 - tail)`` per sample left out (a sample left out costs what an inlier at the
-    gate would). The lowest score wins if the samples it keeps pass the gate; with ``prune``
-    a set whose penalty alone reaches the best score so far is not solved (its score cannot be
-    lower, so the answer is that of trying every set, ``prune=False``). ``problem`` is the data
-    with nothing flagged. Returns the new masks and the number of frames changed."""
-    from itertools import combinations
-
-    from scipy.stats import chi2 as _chi2
-
-    m = problem.model
-    is_pos = np.array([m.sensor[s] == SensorType.POSITION for s in m.sensor_segments], dtype=bool)
-    rows = np.diff(np.append(m.r_start, m.nR))
-    gate = _chi2.isf(rule.tail, rows)
-    out = [mk.copy() for mk in masks]
-    changed = 0
-    for i, (Xp, mk) in enumerate(zip(Xp_list, masks)):
-        observed = _sample_chi2(problem, i, Xp, w)[1]
-        for t in (int(f) for f in np.flatnonzero((mk & ~is_pos[None, :]).any(axis=1))):
-            cur = tuple(int(s) for s in np.flatnonzero(mk[t]))
-            obs = [int(s) for s in np.flatnonzero(observed[t])]
-            hyps = [S for k in range(1, len(cur) + 1) for S in combinations(obs, k)]
-            if len(hyps) > MAX_HYPOTHESES or not hyps:
-                continue
-            best, best_score = None, np.inf
-            for S in hyps:
-                penalty = 0.5 * float(np.sum(gate[list(S)]))
-                if prune and penalty >= best_score:  # its score F + penalty (F >= 0) cannot be lower
-                    continue
-                x, F = _solve_frame(problem, i, t, Xp, w, S)
-                lin = problem.evaluate_block(problem.Ys[i][t:t + 1], problem.whitening(problem.Ys[i][t:t + 1]),
-                                             x[None, :], w, False, robust=False)
-                u2 = np.add.reduceat(lin.e_meas[0] ** 2, m.r_start)
-                kept = [s for s in obs if s not in S]
-                if kept and np.any(u2[kept] > gate[kept]):
-                    continue
-                score = F + penalty
-                if score < best_score:
-                    best, best_score = S, score
-            if best is not None and set(best) != set(cur):
-                out[i][t] = False
-                out[i][t, list(best)] = True
-                changed += 1
-    return out, changed
+    neighbours held fixed, the prior on the first frame; from the current state and from each
+    neighbour's) and scored by that cost plus ``½ χ²_{n_s}(1 - tail)`` per sample left out (a
+    sample left out costs what an inlier at the gate would). The lowest score wins if the
+    samples it keeps pass the gate; with ``prune`` a set whose penalty alone reaches the best
+    score so far is not solved (its score cannot be lower, so the answer is that of trying every
+    set, ``prune=False``). All (frame, set, start) candidates of a wave are solved in one
+    vectorised Gauss-Newton (:func:`_reassign`); the answer is that of solving them one at a
+    time (``tests/test_contamination.py``). ``problem`` is the data with nothing flagged.
+    Returns the new masks and the number of frames changed."""
+    return _reassign(problem, Xp_list, w, masks, _blame_frames(problem, masks), rule, prune)
 
 
 def _without(problem: GraphProblem, masks: list[np.ndarray], robust: RobustLoss | None) -> GraphProblem:
