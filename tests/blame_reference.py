@@ -87,14 +87,16 @@ def solve_frame(problem, i: int, t: int, Xp: np.ndarray, w: np.ndarray, drop: tu
 
 def reassign_blame(problem, Xp_list: list[np.ndarray], w: np.ndarray, masks: list[np.ndarray],
                    rule: OutlierRejection, prune: bool = True,
-                   frames: list[np.ndarray] | None = None) -> tuple[list[np.ndarray], int, int]:
-    """(new masks, frames changed, one-frame solves made): the per-candidate algorithm."""
+                   frames: list[np.ndarray] | None = None) -> tuple[list[np.ndarray], int, list]:
+    """(new masks, frames changed, the (trial, frame, set) solved, in order): the per-candidate
+    algorithm."""
     m = problem.model
     is_pos = np.array([m.sensor[s] == SensorType.POSITION for s in m.sensor_segments], dtype=bool)
     rows = np.diff(np.append(m.r_start, m.nR))
     gate = _chi2.isf(rule.tail, rows)
     out = [mk.copy() for mk in masks]
-    changed = solves = 0
+    changed = 0
+    solved = []
     for i, (Xp, mk) in enumerate(zip(Xp_list, masks)):
         observed = _sample_chi2(problem, i, Xp, w)[1]
         todo = np.flatnonzero((mk & ~is_pos[None, :]).any(axis=1)) if frames is None else frames[i]
@@ -110,7 +112,7 @@ def reassign_blame(problem, Xp_list: list[np.ndarray], w: np.ndarray, masks: lis
                 if prune and penalty >= best_score:
                     continue
                 x, F = solve_frame(problem, i, t, Xp, w, S)
-                solves += 1
+                solved.append((i, t, S))
                 lin = problem.evaluate_block(problem.Ys[i][t:t + 1], problem.whitening(problem.Ys[i][t:t + 1]),
                                              x[None, :], w, False, robust=False)
                 u2 = np.add.reduceat(lin.e_meas[0] ** 2, m.r_start)
@@ -124,4 +126,4 @@ def reassign_blame(problem, Xp_list: list[np.ndarray], w: np.ndarray, masks: lis
                 out[i][t] = False
                 out[i][t, list(best)] = True
                 changed += 1
-    return out, changed, solves
+    return out, changed, solved

@@ -7,6 +7,7 @@ on the clean data; the plain Gaussian smoother's is far off (the contrast). Seed
 from __future__ import annotations
 
 import warnings
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -103,18 +104,18 @@ def test_blame_pruning_gives_the_answer_of_trying_every_set(monkeypatch):
     """``reassign_blame`` skips a set of samples whose penalty alone reaches the best score so
     far: on a contaminated arm (200 frames, 5% gross errors, one swap) every call made by the
     smoother returns the same masks as trying every set (``prune=False``), with fewer
-    one-frame solves."""
+    one-frame solves (sets solved, counted where the vectorised solve receives them)."""
     from mocap_graph.graph import smoother as sm
 
     m, sim, pr, Y_bad, truth = _case("arm", 1, 200, swaps=1)
-    real_reassign, real_solve = sm.reassign_blame, sm._solve_frame
+    real_reassign, real_solve = sm.reassign_blame, sm._solve_sets
     solves = {True: 0, False: 0}
     seen = []
     mode = [True]
 
-    def counting_solve(*args, **kw):
-        solves[mode[0]] += 1
-        return real_solve(*args, **kw)
+    def counting_solve(problem, Xp_list, w, sets):
+        solves[mode[0]] += sets.frame.size
+        return real_solve(problem, Xp_list, w, sets)
 
     def checked(problem, Xp_list, w, masks, rule, prune=True):
         mode[0] = False
@@ -126,8 +127,118 @@ def test_blame_pruning_gives_the_answer_of_trying_every_set(monkeypatch):
         assert all(np.array_equal(a, b) for a, b in zip(got[0], full[0]))
         return got
 
-    monkeypatch.setattr(sm, "_solve_frame", counting_solve)
+    monkeypatch.setattr(sm, "_solve_sets", counting_solve)
     monkeypatch.setattr(sm, "reassign_blame", checked)
     _quiet_smooth(m, Y_bad, pr)
     assert seen, "the smoother never reassigned blame on this case"
     assert 0 < solves[True] < solves[False], solves
+
+
+# ---------------------------------------------------------------- the vectorised blame vs one at a time
+def _same_masks(a, b) -> bool:
+    return len(a) == len(b) and all(np.array_equal(x, y) for x, y in zip(a, b))
+
+
+def _vectorised_solved(monkeypatch, sm):
+    """Record every (trial, frame, set) the vectorised ``reassign_blame`` solves."""
+    solved: list = []
+    real = sm._solve_sets
+
+    def recording(problem, Xp_list, w, sets):
+        solved.extend(zip(sets.trial.tolist(), sets.frame.tolist(), sets.drops))
+        return real(problem, Xp_list, w, sets)
+
+    monkeypatch.setattr(sm, "_solve_sets", recording)
+    return solved
+
+
+def test_vectorised_blame_matches_the_one_at_a_time_search_on_the_arm(monkeypatch):
+    """Contaminated 3-link arm (200 frames, 5% gross errors, one swap) at a wrong noise (motion
+    prior 30x too loose, V halved: many orientation samples flagged, as at EM's start): every
+    ``reassign_blame`` call the smoother makes gives, vectorised, the masks and counts of the
+    per-candidate search (``tests/blame_reference.py``), solves the same sets, and
+    ``prune=False`` (every set, of one and of two samples) gives the same answer. Each set's
+    one-frame solve: the same cost to 1e-12
+    (relative) and the same state to 1e-6 (the starts can converge to costs equal to round-off,
+    with states apart by the Gauss-Newton tolerance: 4e-8 measured)."""
+    import blame_reference as ref
+
+    from mocap_graph.graph import smoother as sm
+
+    m, sim, pr, Y_bad, truth = _case("arm", 0, 200, swaps=1)
+    wrong = mg.Priors(pr.x0, pr.S0, 30.0 * pr.R, 0.5 * pr.V)
+    real_reassign = sm.reassign_blame
+    calls: list = []
+    solved = _vectorised_solved(monkeypatch, sm)
+
+    def checked(problem, Xp_list, w, masks, rule, prune=True):
+        solved.clear()
+        got = real_reassign(problem, Xp_list, w, masks, rule, prune)
+        mine = sorted(solved, key=repr)
+        want = ref.reassign_blame(problem, Xp_list, w, masks, rule, prune)
+        solved.clear()
+        full = real_reassign(problem, Xp_list, w, masks, rule, prune=False)
+        calls.append((problem, [x.copy() for x in Xp_list], w.copy(), list(solved), got[1],
+                      len(sm._blame_frames(problem, masks)[0])))
+        assert got[1] == want[1] == full[1]
+        assert _same_masks(got[0], want[0]) and _same_masks(full[0], want[0])
+        assert mine == sorted(want[2], key=repr)
+        return got
+
+    monkeypatch.setattr(sm, "reassign_blame", checked)
+    _quiet_smooth(m, Y_bad, wrong)
+    assert calls, "the smoother never reassigned blame on this case"
+    assert sum(c[4] for c in calls) > 0  # some frames changed their outliers
+    assert max(c[5] for c in calls) >= 20  # many frames re-solved at once
+    assert any(len(S) >= 2 for c in calls for _, _, S in c[3])  # sets of several samples too
+    # the one-frame solves themselves, on every set of the first call (prune=False)
+    problem, Xp, w, tried, _, _ = calls[0]
+    sets = sm._BlameSets(np.array([s[0] for s in tried]), np.array([s[1] for s in tried]),
+                         [s[2] for s in tried], np.zeros(len(tried)))
+    x, F = sm._solve_sets(problem, Xp, w, sets)
+    for r, (i, t, S) in enumerate(tried):
+        x_ref, F_ref = ref.solve_frame(problem, i, t, Xp[i], w, S)
+        assert abs(F[r] - F_ref) <= 1e-12 * max(1.0, F_ref), (t, S, F[r], F_ref)
+        assert np.max(np.abs(problem.minus_p(x[r], x_ref))) <= 1e-6, (t, S)
+
+
+def test_vectorised_blame_matches_the_one_at_a_time_search_on_the_hand(monkeypatch):
+    """Contaminated five-finger hand (40 frames, 5% gross errors): markers only, so the smoother
+    never calls ``reassign_blame``; its frame-by-frame search (``_reassign``) is run on frames
+    with flagged markers: 6 frames with one flagged (every single marker tried: up to 21 sets)
+    and 2 with two flagged, where all but 9 markers are made missing (9 + 36 sets, so the second
+    size is reached and pruned across sets). Same masks, counts and sets solved as the
+    per-candidate search, with and without pruning."""
+    import blame_reference as ref
+
+    from mocap_graph.graph import GraphProblem
+    from mocap_graph.graph import smoother as sm
+
+    m, sim, pr, Y_bad, truth = _case("hand", 0, 40, swaps=0)
+    res = _quiet_smooth(m, Y_bad, pr, replace(GAUSSIAN, marginals=False))
+    problem = GraphProblem.create(m, Y_bad, pr)
+    Xp, w = [res.estimate.X[:, problem.p_idx]], res.estimate.X[0, problem.w_idx]
+    rule = sm.OutlierRejection()
+    masks = sm.detect_outliers(problem, Xp, w, rule)
+    n_flagged = masks[0].sum(axis=1)
+    ones, twos = np.flatnonzero(n_flagged == 1)[:6], np.flatnonzero(n_flagged == 2)[:2]
+    assert ones.size == 6 and twos.size == 2, np.bincount(n_flagged)
+    Y = Y_bad.copy()
+    for t in twos:  # keep the two flagged markers and 7 others
+        keep = set(np.flatnonzero(masks[0][t]).tolist()) | set(np.flatnonzero(~masks[0][t])[:7].tolist())
+        for s in set(range(m.n_sensors)) - keep:
+            Y[t, m.sensor_y_rows(s)] = np.nan
+    problem = GraphProblem.create(m, Y, pr)
+    frames = [np.sort(np.concatenate([ones, twos]))]
+    solved = _vectorised_solved(monkeypatch, sm)
+    for prune in (True, False):
+        solved.clear()
+        got = sm._reassign(problem, Xp, w, masks, frames, rule, prune)
+        want = ref.reassign_blame(problem, Xp, w, masks, rule, prune, frames=frames)
+        assert got[1] == want[1]
+        assert _same_masks(got[0], want[0])
+        assert sorted(solved, key=repr) == sorted(want[2], key=repr)
+        sizes = {len(S) for _, _, S in want[2]}
+        assert sizes == {1, 2}, sizes
+        per_frame = np.bincount([t for _, t, _ in want[2]])
+        assert per_frame[ones].min() >= 15  # several sets in each frame

@@ -849,13 +849,13 @@ def _reassign(problem: GraphProblem, Xp_list: list[np.ndarray], w: np.ndarray, m
               frames: list[np.ndarray], rule: OutlierRejection, prune: bool = True) -> tuple[list[np.ndarray], int]:
     """:func:`reassign_blame` on the given frames (per trial, (k,) frame indices).
 
-    The sets are tried in waves of equal size (1 sample left out, then 2, …), each wave for all
-    frames at once; in each frame the sets are judged in the order of the one-at-a-time search
-    (size, then ``itertools.combinations`` order), so the winner is the first lowest score among
-    the sets whose kept samples pass the gate. With ``prune``, a set whose penalty reaches its
-    frame's best score after the earlier waves is not solved: its score ``F + penalty``
-    (``F ≥ 0``) is not lower than that best, which an earlier set holds, so the answer is that of
-    ``prune=False``."""
+    Each frame's sets are in the order of the one-at-a-time search (size, then
+    ``itertools.combinations`` order); wave ``j`` solves every frame's ``j``-th set at once
+    (:func:`_solve_sets`) and then judges them, so each frame sees its sets in that order and the
+    winner is the first lowest score among those whose kept samples pass the gate. With
+    ``prune``, a set whose penalty reaches its frame's best score so far is not solved (its
+    score ``F + penalty``, ``F ≥ 0``, cannot be lower): the sets solved are those of the
+    one-at-a-time search, and the answer is that of ``prune=False``."""
     from itertools import combinations
 
     from scipy.stats import chi2 as _chi2
@@ -864,7 +864,7 @@ def _reassign(problem: GraphProblem, Xp_list: list[np.ndarray], w: np.ndarray, m
     rows = np.diff(np.append(m.r_start, m.nR))
     gate = _chi2.isf(rule.tail, rows)
     out = [mk.copy() for mk in masks]
-    # the frames to judge: (trial, frame, current set, observed samples, sets by size)
+    # the frames to judge: (trial, frame, current set, observed samples, the sets to try)
     todo = []
     for i, (Xp, mk) in enumerate(zip(Xp_list, masks)):
         if not len(frames[i]):
@@ -873,21 +873,22 @@ def _reassign(problem: GraphProblem, Xp_list: list[np.ndarray], w: np.ndarray, m
         for t in (int(f) for f in frames[i]):
             cur = tuple(int(s) for s in np.flatnonzero(mk[t]))
             obs = [int(s) for s in np.flatnonzero(observed[t])]
-            by_size = [list(combinations(obs, k)) for k in range(1, len(cur) + 1)]
-            n_hyps = sum(len(h) for h in by_size)
-            if n_hyps > MAX_HYPOTHESES or not n_hyps:
+            hyps = [S for k in range(1, len(cur) + 1) for S in combinations(obs, k)]
+            if len(hyps) > MAX_HYPOTHESES or not hyps:
                 continue
-            todo.append((i, t, cur, obs, by_size))
+            todo.append((i, t, cur, obs, hyps))
     best: list[tuple[int, ...] | None] = [None] * len(todo)
     best_score = np.full(len(todo), np.inf)
     for k in range(max((len(f[4]) for f in todo), default=0)):
         owner, drops = [], []
-        for j, (i, t, cur, obs, by_size) in enumerate(todo):
-            for S in by_size[k] if k < len(by_size) else []:
-                if prune and 0.5 * float(np.sum(gate[list(S)])) >= best_score[j]:
-                    continue  # its score F + penalty (F >= 0) cannot be lower
-                owner.append(j)
-                drops.append(S)
+        for j, (i, t, cur, obs, hyps) in enumerate(todo):
+            if k >= len(hyps):
+                continue
+            S = hyps[k]
+            if prune and 0.5 * float(np.sum(gate[list(S)])) >= best_score[j]:
+                continue  # its score F + penalty (F >= 0) cannot be lower
+            owner.append(j)
+            drops.append(S)
         if not owner:
             continue
         own = np.array(owner, dtype=np.int64)
