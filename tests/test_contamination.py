@@ -242,3 +242,40 @@ def test_vectorised_blame_matches_the_one_at_a_time_search_on_the_hand(monkeypat
         assert sizes == {1, 2}, sizes
         per_frame = np.bincount([t for _, t, _ in want[2]])
         assert per_frame[ones].min() >= 15  # several sets in each frame
+
+
+@pytest.mark.parametrize("correlated", [False, True])
+def test_vectorised_one_frame_solves_match_the_reference_at_the_ends(correlated):
+    """The vectorised one-frame solves (``_solve_sets``) against the per-candidate ones on the
+    arm's first frame (prior, no previous link), last frame (no next link), a single-frame
+    trial (prior only) and inner frames, for several sets left out, with a diagonal ``V`` and
+    with one correlating a marker's rows (the dense whitening): the same cost to 1e-12
+    (relative), the same state to 1e-6."""
+    import blame_reference as ref
+
+    from mocap_graph.graph import GraphProblem
+    from mocap_graph.graph import smoother as sm
+
+    setup, sim, pr = mg.simulate_three_link(40, seed=3)
+    m = setup.model
+    V = pr.V.copy()
+    if correlated:
+        r = m.sensor_y_rows(0)
+        V[r.start, r.start + 1] = V[r.start + 1, r.start] = 0.5 * V[r.start, r.start]
+    pr = mg.Priors(pr.x0, pr.S0, pr.R, V)
+    Y_bad, _ = val.corrupt(m, sim.Y, dt=setup.dt, fraction=0.1, noise=setup.datV, swaps=0, seed=7)
+    problem = GraphProblem.create(m, [Y_bad, Y_bad[5:6]], pr)
+    rng = np.random.default_rng(4)
+    X = sim.X_true[:, problem.p_idx] + 0.05 * rng.standard_normal((40, problem.nPa))
+    Xp = [X, X[5:6].copy()]
+    w = sim.X_true[0, problem.w_idx] + 0.1
+    cases = [(i, t, S) for i, t in ((0, 0), (0, 1), (0, 20), (0, 39), (1, 0))
+             for S in ((0,), (1,), (3,), (0, 2), (1, 3))]
+    sets = sm._BlameSets(np.array([c[0] for c in cases]), np.array([c[1] for c in cases]),
+                         [c[2] for c in cases], np.zeros(len(cases)))
+    x, F = sm._solve_sets(problem, Xp, w, sets)
+    for r, (i, t, S) in enumerate(cases):
+        x_ref, F_ref = ref.solve_frame(problem, i, t, Xp[i], w, S)
+        assert np.isfinite(F_ref)
+        assert abs(F[r] - F_ref) <= 1e-12 * max(1.0, F_ref), (i, t, S, F[r], F_ref)
+        assert np.max(np.abs(problem.minus_p(x[r], x_ref))) <= 1e-6, (i, t, S)
