@@ -208,7 +208,7 @@ def test_vectorised_blame_matches_the_one_at_a_time_search_on_the_hand(monkeypat
     with flagged markers: 6 frames with one flagged (every single marker tried: up to 21 sets)
     and 2 with two flagged, where all but 9 markers are made missing (9 + 36 sets, so the second
     size is reached and pruned across sets). Same masks, counts and sets solved as the
-    per-candidate search, with and without pruning."""
+    per-candidate search; without pruning, more sets solved and the same answer."""
     import blame_reference as ref
 
     from mocap_graph.graph import GraphProblem
@@ -231,17 +231,22 @@ def test_vectorised_blame_matches_the_one_at_a_time_search_on_the_hand(monkeypat
     problem = GraphProblem.create(m, Y, pr)
     frames = [np.sort(np.concatenate([ones, twos]))]
     solved = _vectorised_solved(monkeypatch, sm)
-    for prune in (True, False):
-        solved.clear()
-        got = sm._reassign(problem, Xp, w, masks, frames, rule, prune)
-        want = ref.reassign_blame(problem, Xp, w, masks, rule, prune, frames=frames)
-        assert got[1] == want[1]
-        assert _same_masks(got[0], want[0])
-        assert sorted(solved, key=repr) == sorted(want[2], key=repr)
-        sizes = {len(S) for _, _, S in want[2]}
-        assert sizes == {1, 2}, sizes
-        per_frame = np.bincount([t for _, t, _ in want[2]])
-        assert per_frame[ones].min() >= 15  # several sets in each frame
+    got = sm._reassign(problem, Xp, w, masks, frames, rule, prune=True)
+    mine = sorted(solved, key=repr)
+    want = ref.reassign_blame(problem, Xp, w, masks, rule, prune=True, frames=frames)
+    assert got[1] == want[1]
+    assert _same_masks(got[0], want[0])
+    assert mine == sorted(want[2], key=repr)
+    assert {len(S) for _, _, S in want[2]} == {1, 2}
+    assert np.bincount([t for _, t, _ in want[2]])[ones].min() >= 15  # several sets in each frame
+    solved.clear()
+    full = sm._reassign(problem, Xp, w, masks, frames, rule, prune=False)
+    assert full[1] == want[1] and _same_masks(full[0], want[0])
+    from math import comb
+
+    observed = sm._sample_chi2(problem, 0, Xp[0], w)[1]
+    every = sum(comb(int(observed[t].sum()), k) for t in frames[0] for k in range(1, int(n_flagged[t]) + 1))
+    assert len(solved) == every  # without pruning: every set of every frame
 
 
 @pytest.mark.parametrize("correlated", [False, True])
