@@ -250,12 +250,12 @@ def test_vectorised_blame_matches_the_one_at_a_time_search_on_the_hand(monkeypat
 
 
 @pytest.mark.parametrize("correlated", [False, True])
-def test_vectorised_one_frame_solves_match_the_reference_at_the_ends(correlated):
+def test_vectorised_one_frame_solves_match_the_reference_at_the_ends(correlated, monkeypatch):
     """The vectorised one-frame solves (``_solve_sets``) against the per-candidate ones on the
     arm's first frame (prior, no previous link), last frame (no next link), a single-frame
     trial (prior only) and inner frames, for several sets left out, with a diagonal ``V`` and
     with one correlating a marker's rows (the dense whitening): the same cost to 1e-12
-    (relative), the same state to 1e-6."""
+    (relative), the same state to 1e-6; solved 7 candidates per batch, the same answer."""
     import blame_reference as ref
 
     from mocap_graph.graph import GraphProblem
@@ -284,3 +284,6 @@ def test_vectorised_one_frame_solves_match_the_reference_at_the_ends(correlated)
         assert np.isfinite(F_ref)
         assert abs(F[r] - F_ref) <= 1e-12 * max(1.0, F_ref), (i, t, S, F[r], F_ref)
         assert np.max(np.abs(problem.minus_p(x[r], x_ref))) <= 1e-6, (i, t, S)
+    monkeypatch.setattr(sm, "BLAME_BATCH", 7)  # batches cut across a set's starts
+    x7, F7 = sm._solve_sets(problem, Xp, w, sets)
+    assert np.allclose(F7, F, rtol=1e-12, atol=0.0) and np.allclose(x7, x, rtol=0.0, atol=1e-6)
