@@ -72,8 +72,12 @@ def _run_child(cases: list[tuple[str, float]], env_extra: dict[str, str] | None 
     env = dict(os.environ, **(env_extra or {}))
     env.setdefault("PYTHONUNBUFFERED", "1")
     labels = [f"{name}:{i}" for i, (name, _) in enumerate(cases)]
+    # the child gets SIGINT's default disposition, as a process started from a terminal: a test
+    # run that is itself a background job of a non-interactive shell inherits SIGINT ignored,
+    # and Python then installs no KeyboardInterrupt handler at all
     proc = subprocess.Popen([sys.executable, "-c", _CHILD, *labels], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env=env)
+                            stderr=subprocess.PIPE, text=True, env=env,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     lines: queue.Queue[str | None] = queue.Queue()
 
     def pump():
