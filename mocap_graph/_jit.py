@@ -20,6 +20,7 @@ notebook alike. When that folder cannot be written, numba's own locations are us
 
 from __future__ import annotations
 
+import functools
 import hashlib
 from pathlib import Path
 from typing import Any
@@ -138,6 +139,14 @@ def kernel_cache_folder() -> Path:
 
 
 def _file_hash(path: str) -> str:
+    """Content hash of a kernel module, read once per version of the file (every kernel of the
+    module asks; an edited file, its time or size changed, is read again)."""
+    st = Path(path).stat()
+    return _hash_of(path, st.st_mtime_ns, st.st_size)
+
+
+@functools.lru_cache(maxsize=None)
+def _hash_of(path: str, mtime_ns: int, size: int) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 

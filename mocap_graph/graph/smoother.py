@@ -880,21 +880,23 @@ def _reassign(problem: GraphProblem, Xp_list: list[np.ndarray], w: np.ndarray, m
     best: list[tuple[int, ...] | None] = [None] * len(todo)
     best_score = np.full(len(todo), np.inf)
     for k in range(max((len(f[4]) for f in todo), default=0)):
-        owner, drops = [], []
+        owner, drops, penalties = [], [], []
         for j, (i, t, cur, obs, hyps) in enumerate(todo):
             if k >= len(hyps):
                 continue
             S = hyps[k]
-            if prune and 0.5 * float(np.sum(gate[list(S)])) >= best_score[j]:
+            penalty = 0.5 * float(np.sum(gate[list(S)]))
+            if prune and penalty >= best_score[j]:
                 continue  # its score F + penalty (F >= 0) cannot be lower
             owner.append(j)
             drops.append(S)
+            penalties.append(penalty)
         if not owner:
             continue
         own = np.array(owner, dtype=np.int64)
         sets = _BlameSets(np.array([todo[j][0] for j in owner], dtype=np.int64),
                           np.array([todo[j][1] for j in owner], dtype=np.int64), drops,
-                          np.array([0.5 * float(np.sum(gate[list(S)])) for S in drops]))
+                          np.array(penalties))
         x, F = _solve_sets(problem, Xp_list, w, sets)
         # the gate on the kept samples, at the state found, with the frame's full data
         Y = np.stack([problem.Ys[todo[j][0]][todo[j][1]] for j in owner])
