@@ -181,10 +181,11 @@ def _gait_family(rng: np.random.Generator, imp=None, known_constants: bool = Fal
     return m, drift, x_first, physical_priors(m, 0.01, x0=x0)
 
 
-def synthetic(model_name: str, frames: int, seed: int = 0, imp=None):
+def synthetic(model_name: str, frames: int, seed: int = 0, imp=None, noise_scale: float = 1.0):
     """(model, simulation, drift std (nX,), sensor std (n_sensors,), starting priors) of a
     family: "arm", "hand" (five-finger), "gait" (gait2354, constants estimated) or
-    "gait_calibrated" (constants known); ``imp``: the imported gait model, to reuse."""
+    "gait_calibrated" (constants known); ``imp``: the imported gait model, to reuse;
+    ``noise_scale``: every sensor's noise std times this (the same draws otherwise)."""
     rng = np.random.default_rng(seed)
     if model_name == "arm":
         arm = mg.three_link_arm()
@@ -216,21 +217,20 @@ def synthetic(model_name: str, frames: int, seed: int = 0, imp=None):
         c = m.constant_indices
         x0[c] = hand.x_base[c] + np.where(m.state_spatial[c] == 2, np.deg2rad(3.0), 3.0) * rng.standard_normal(c.size)
         pr = hand.priors(1.0, x0=x0)
+    ss = ss * noise_scale
     sim = simulate_noise_model(m, frames, x_first=x_first, drift_std=drift, sensor_std=ss, seed=rng)
     return m, sim, drift, ss, pr
 
 
 def coverage_z(result, X_true) -> np.ndarray:
-    """(T, nPa) standardised errors of the time-varying entries, hinge angles (whose
-    measurements repeat every 2π) wrapped to (-π, π] first: a 2π offset is no error."""
-    from mocap_graph.graph.smoother import _hinge_columns
+    """(T, nPa) standardised errors of the time-varying entries (``validation.state_errors``:
+    rotation joints by the rotation between estimate and truth, in the axes their standard
+    errors are in; hinge angles, whose measurements repeat every 2π, wrapped to (-π, π])."""
+    from mocap_graph.validation import state_errors
 
     e = result.estimate
     p = result.problem.p_idx
-    err = e.X[:, p] - X_true[:, p]
-    h = _hinge_columns(result.problem)
-    err[:, h] = (err[:, h] + np.pi) % (2 * np.pi) - np.pi
-    return err / e.Err[:, p]
+    return state_errors(e, X_true)[:, p] / e.Err[:, p]
 
 
 def bench_synthetic(model_name: str, frames: int, max_iterations: int = 100) -> dict:
@@ -254,10 +254,10 @@ def bench_synthetic(model_name: str, frames: int, max_iterations: int = 100) -> 
     return row
 
 
-def study(model_name: str, frames: int, n_seeds: int) -> dict:
+def study(model_name: str, frames: int, n_seeds: int, noise_scale: float = 1.0) -> dict:
     per_seed = []
     for seed in range(n_seeds):
-        m, sim, drift, ss, pr = synthetic(model_name, frames, seed)
+        m, sim, drift, ss, pr = synthetic(model_name, frames, seed, noise_scale=noise_scale)
         t = time.perf_counter()
         est = estimate_noise(m, sim.Y, pr, uncertainty="none")
         p = est.result.problem.p_idx
@@ -273,7 +273,8 @@ def study(model_name: str, frames: int, n_seeds: int) -> dict:
     v = np.median([r["sensor_ratio"] for r in per_seed], axis=0)
     d = np.median([r["drift_ratio"] for r in per_seed], axis=0)
     cov = float(np.mean([r["coverage95"] for r in per_seed]))
-    return {"problem": f"study_{model_name}_{frames}x{n_seeds}", "per_seed": per_seed,
+    scale = "" if noise_scale == 1.0 else f"_noise{noise_scale:g}"
+    return {"problem": f"study_{model_name}_{frames}x{n_seeds}{scale}", "per_seed": per_seed,
             "median_sensor_ratio": v.tolist(), "median_drift_ratio": d.tolist(), "coverage95": cov,
             "acceptance": {"markers_within_10pct": bool(np.all(np.abs(v - 1) < 0.10)),
                            "drift_within_25pct": bool(np.all(np.abs(d - 1) < 0.25)),
@@ -300,6 +301,8 @@ def main(argv=None) -> int:
     ap.add_argument("--study", type=int, default=0, help="seeds of the recovery study (0: none)")
     ap.add_argument("--study-model", choices=("arm", "hand", "gait", "gait_calibrated"), default="arm")
     ap.add_argument("--study-frames", type=int, default=1000)
+    ap.add_argument("--study-noise-scale", type=float, default=1.0,
+                    help="every sensor's noise std times this (the rest of the family unchanged)")
     ap.add_argument("--out", default=str(Path(__file__).resolve().parent / "results" / "noise.json"))
     args = ap.parse_args(argv)
     from run import machine
@@ -325,7 +328,7 @@ def main(argv=None) -> int:
     if args.synthetic_frames:
         rows.append(bench_synthetic(args.synthetic_model, args.synthetic_frames, args.synthetic_max_iterations))
         keep(rows[-1])
-    studies = [study(args.study_model, args.study_frames, args.study)] if args.study else []
+    studies = [study(args.study_model, args.study_frames, args.study, args.study_noise_scale)] if args.study else []
     print(f"{'problem':<26} {'solve s':>8} {'EM s':>8} {'iters':>6} {'E-steps':>7} {'s/iter':>7} {'s/E-step':>8} "
           f"{'iter/solve':>10} {'cap':>4} conv")
     for r in [r for r in rows if "em_seconds" in r]:

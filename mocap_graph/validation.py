@@ -16,7 +16,7 @@ predicted from the rest of the data.
 Robustness studies: :func:`corrupt` replaces a fraction of the marker samples by gross errors
 and swaps the labels of neighbouring markers over stretches of time, :func:`glitch` puts one
 huge value into one sample, :func:`joint_angle_rmse` scores an estimate against the truth of a
-simulation.
+simulation (:func:`state_errors`: errors of every entry, rotations on SO(3)).
 """
 
 from __future__ import annotations
@@ -38,6 +38,7 @@ __all__ = [
     "joint_angle_rmse",
     "neighbour_pairs",
     "prediction_errors",
+    "state_errors",
     "withhold",
 ]
 
@@ -290,16 +291,8 @@ def glitch(Y, frame: int, marker: int | str, size: float, *,
     return Y_bad
 
 
-def joint_angle_rmse(estimate: Estimate | np.ndarray, X_true,
-                     entries: Sequence[str | int] | None = None,
-                     model: KinematicModel | None = None) -> float:
-    """RMS error (pooled over frames and entries) of an estimate against true states.
-
-    ``estimate``: an :class:`~mocap_graph.results.Estimate` or (T, nX) states (then ``model``
-    is needed unless ``entries`` are indices); ``X_true`` (T, nX). ``entries``: names or state
-    indices; default every time-varying angular entry (hinge angles, rotation vectors), so the
-    result is in radians.
-    """
+def _states(estimate: Estimate | np.ndarray, X_true, model: KinematicModel | None,
+            who: str) -> tuple[np.ndarray, np.ndarray, KinematicModel | None]:
     if isinstance(estimate, Estimate):
         model = estimate.model if model is None else model
         X = np.asarray(estimate.X, float)
@@ -307,21 +300,66 @@ def joint_angle_rmse(estimate: Estimate | np.ndarray, X_true,
         X = np.asarray(estimate, float)
     Xt = np.asarray(X_true, float)
     if X.shape != Xt.shape:
-        raise DataShapeError(f"estimate has shape {X.shape}, X_true {Xt.shape}")
+        raise DataShapeError(f"{who}: estimate has shape {X.shape}, X_true {Xt.shape}")
+    return X, Xt, model
+
+
+def state_errors(estimate: Estimate | np.ndarray, X_true, *, model: KinematicModel | None = None,
+                 wrap_hinges: bool = True) -> np.ndarray:
+    """(T, nX) errors of an estimate against true states, in the units of its standard errors.
+
+    ``e = x̂ - x`` for every entry but two kinds of angle:
+
+    - a rotation joint's three entries (rotation vectors ``v``): ``e = Log(Exp(v)ᵀ Exp(v̂))``,
+      the small rotation that takes the truth to the estimate (``R̂ = R Exp(e)``; the same
+      vector in the estimate's axes, where ``Estimate.Err`` and ``orientation_stderr`` are
+      expressed: docs/rotations.md). The difference of two rotation vectors is not an error:
+      near ``|v| = π`` the chart flips and two nearly equal rotations differ by about 2π in
+      ``v``, and for ``|v|`` well below π the difference mixes the axes.
+    - a hinge angle whose segment carries no goniometer, wrapped to (-π, π] (``wrap_hinges``):
+      markers and orientation sensors see a hinge only through rotations, which repeat every
+      2π, so a whole turn more or less is the same pose.
+
+    ``estimate``: an :class:`~mocap_graph.results.Estimate` or (T, nX) states (then ``model``
+    is needed); works for additive (``compat``) rotation vectors of any size too.
+    """
+    from .manifold import rotation_triplets, state_minus
+    from .model import JointType
+
+    X, Xt, model = _states(estimate, X_true, model, "state_errors")
+    if model is None:
+        raise OptionError("state_errors: pass model=... with a state array")
+    if X.shape[-1] != model.nX:
+        raise DataShapeError(f"state_errors: states have {X.shape[-1]} entries, the model has {model.nX}")
+    rot = rotation_triplets(np.arange(model.nX), model.x_start[model.joint == JointType.ROTATION])
+    e = state_minus(X, Xt, rot)
+    if wrap_hinges:
+        seg_of = np.repeat(np.arange(model.n_segments), model.x_size)
+        h = np.flatnonzero((model.joint[seg_of] == JointType.HINGE) & (model.sensor[seg_of] != SensorType.GONIOMETER))
+        e[..., h] = (e[..., h] + np.pi) % (2 * np.pi) - np.pi
+    return e
+
+
+def joint_angle_rmse(estimate: Estimate | np.ndarray, X_true,
+                     entries: Sequence[str | int] | None = None,
+                     model: KinematicModel | None = None, *, wrap_hinges: bool = True) -> float:
+    """RMS error (pooled over frames and entries) of an estimate against true states.
+
+    ``estimate``: an :class:`~mocap_graph.results.Estimate` or (T, nX) states (then ``model``
+    is needed); ``X_true`` (T, nX). ``entries``: names or state indices; default every
+    time-varying angular entry (hinge angles, rotation vectors), so the result is in radians.
+    Errors as :func:`state_errors`: a rotation joint's by the rotation between estimate and
+    truth (per axis), hinges modulo 2π unless ``wrap_hinges=False``.
+    """
+    X, Xt, model = _states(estimate, X_true, model, "joint_angle_rmse")
+    if model is None:
+        raise OptionError("joint_angle_rmse: pass model=... with a state array")
     if entries is None:
-        if model is None:
-            raise OptionError("joint_angle_rmse: pass model=... or entries=... with a state array")
         idx = np.flatnonzero((model.state_type == Category.TIME_VARYING) & (model.state_spatial == 2))
     else:
-        picked: list[int] = []
-        for e in entries:
-            if isinstance(e, str):
-                if model is None:
-                    raise OptionError("joint_angle_rmse: entry names need model=... with a state array")
-                picked.append(model.state_index(e))
-            else:
-                picked.append(int(e))
-        idx = np.asarray(picked, dtype=np.int64)
+        idx = np.asarray([model.state_index(e) if isinstance(e, str) else int(e) for e in entries],
+                         dtype=np.int64)
     if idx.size == 0:
         raise OptionError("joint_angle_rmse: no entries to score")
-    return float(np.sqrt(np.mean((X[:, idx] - Xt[:, idx]) ** 2)))
+    e = state_errors(X, Xt, model=model, wrap_hinges=wrap_hinges)
+    return float(np.sqrt(np.mean(e[:, idx] ** 2)))

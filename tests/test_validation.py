@@ -7,7 +7,9 @@ import pytest
 
 import mocap_graph as mg
 from mocap_graph import validation as val
+from mocap_graph import manifold as mf
 from mocap_graph.errors import DataShapeError, OptionError
+from mocap_graph.model import JointType
 from mocap_graph.results import Estimate
 
 
@@ -190,10 +192,46 @@ def test_joint_angle_rmse(hand):
     X = sim.X_true.copy()
     angles = [i for i in m.time_varying_indices if m.state_spatial[i] == 2]
     assert len(angles) == 3 + 20  # hand rotation vector (3) + 4 angles x 5 fingers
-    X[:, angles] += 0.05
+    rot = mf.rotation_triplets(np.arange(m.nX), m.x_start[m.joint == JointType.ROTATION])
+    delta = np.zeros(m.nX)
+    delta[angles] = 0.05  # hinges + 0.05, the hand turned by Exp([.05, .05, .05]) in its own axes
+    X = mf.state_retract(X, np.broadcast_to(delta, X.shape), rot)
     X[:, m.state_index("hand_position.offset.x")] += 100.0  # not an angle: not scored
     est = _estimate(m, X, sim.Y_clean)
     assert val.joint_angle_rmse(est, sim.X_true) == pytest.approx(0.05)
     assert val.joint_angle_rmse(est, sim.X_true, entries=["hand_position.offset.x"]) == pytest.approx(100.0)
     assert val.joint_angle_rmse(X, sim.X_true, model=m) == pytest.approx(0.05)
     assert val.joint_angle_rmse(est, sim.X_true, entries=[angles[0]]) == pytest.approx(0.05)
+    # the difference of the rotation vectors is not the error: it is not 0.05 per entry
+    r = slice(rot[0], rot[0] + 3)
+    assert np.max(np.abs(X[:, r] - sim.X_true[:, r] - 0.05)) > 1e-3
+    with pytest.raises(OptionError, match="model"):
+        val.joint_angle_rmse(X, sim.X_true)
+
+
+def test_state_errors_on_so3_and_modulo_full_turns(hand):
+    """A rotation near |v| = π whose chart flips, a rotation vector beyond 2π (additive), and a
+    hinge a whole turn off: each scored by the rotation between estimate and truth."""
+    m, sim = hand
+    i = m.state_index("hand.rotvec.x")
+    h = m.state_index("index_pip.flexion.angle")
+    Xt = sim.X_true[:3].copy()
+    axis = np.array([1.0, 2.0, 2.0]) / 3.0
+    Xt[:, i:i + 3] = (np.pi - 0.01) * axis  # just below π about the axis
+    X = Xt.copy()
+    X[:, i:i + 3] = -(np.pi - 0.01) * axis  # just above π: the same axis, 0.02 rad further on
+    X[1, i:i + 3] = (3 * np.pi + 0.01) * axis  # an additive chart beyond 2π: the same rotation as row 0
+    X[2, i:i + 3] = Xt[2, i:i + 3]
+    X[:, h] = Xt[:, h] + np.array([2 * np.pi, -4 * np.pi + 0.03, 0.2])
+    e = val.state_errors(X, Xt, model=m)
+    np.testing.assert_allclose(e[0, i:i + 3], 0.02 * axis, atol=1e-9)
+    np.testing.assert_allclose(e[1, i:i + 3], 0.02 * axis, atol=1e-9)
+    np.testing.assert_allclose(e[2, i:i + 3], 0.0, atol=1e-12)
+    np.testing.assert_allclose(e[:, h], [0.0, 0.03, 0.2], atol=1e-9)
+    assert np.max(np.abs(X[0, i:i + 3] - Xt[0, i:i + 3])) > 1.0  # the chart difference is ~2π·axis
+    raw = val.state_errors(X, Xt, model=m, wrap_hinges=False)
+    np.testing.assert_allclose(raw[:, h], [2 * np.pi, -4 * np.pi + 0.03, 0.2], atol=1e-9)
+    others = np.setdiff1d(np.arange(m.nX), np.r_[i:i + 3, h])
+    np.testing.assert_array_equal(e[:, others], X[:, others] - Xt[:, others])
+    with pytest.raises(DataShapeError):
+        val.state_errors(X[:2], Xt, model=m)
