@@ -254,12 +254,14 @@ def bench_synthetic(model_name: str, frames: int, max_iterations: int = 100) -> 
     return row
 
 
-def study(model_name: str, frames: int, n_seeds: int, noise_scale: float = 1.0) -> dict:
+def study(model_name: str, frames: int, n_seeds: int, noise_scale: float = 1.0, constants: str = "map") -> dict:
+    from mocap_graph.graph.smoother import SmootherConfig
+
     per_seed = []
     for seed in range(n_seeds):
         m, sim, drift, ss, pr = synthetic(model_name, frames, seed, noise_scale=noise_scale)
         t = time.perf_counter()
-        est = estimate_noise(m, sim.Y, pr, uncertainty="none")
+        est = estimate_noise(m, sim.Y, pr, uncertainty="none", config=SmootherConfig(constants=constants))
         p = est.result.problem.p_idx
         z = coverage_z(est.result, sim.X_true)
         L, rnd = np.array(est.log_likelihood), np.array(est.info["round"])
@@ -273,7 +275,7 @@ def study(model_name: str, frames: int, n_seeds: int, noise_scale: float = 1.0) 
     v = np.median([r["sensor_ratio"] for r in per_seed], axis=0)
     d = np.median([r["drift_ratio"] for r in per_seed], axis=0)
     cov = float(np.mean([r["coverage95"] for r in per_seed]))
-    scale = "" if noise_scale == 1.0 else f"_noise{noise_scale:g}"
+    scale = ("" if noise_scale == 1.0 else f"_noise{noise_scale:g}") + ("" if constants == "map" else f"_{constants}")
     return {"problem": f"study_{model_name}_{frames}x{n_seeds}{scale}", "per_seed": per_seed,
             "median_sensor_ratio": v.tolist(), "median_drift_ratio": d.tolist(), "coverage95": cov,
             "acceptance": {"markers_within_10pct": bool(np.all(np.abs(v - 1) < 0.10)),
@@ -303,6 +305,8 @@ def main(argv=None) -> int:
     ap.add_argument("--study-frames", type=int, default=1000)
     ap.add_argument("--study-noise-scale", type=float, default=1.0,
                     help="every sensor's noise std times this (the rest of the family unchanged)")
+    ap.add_argument("--study-constants", choices=("map", "marginal"), default="map",
+                    help="SmootherConfig.constants of the study's final smoother result")
     ap.add_argument("--out", default=str(Path(__file__).resolve().parent / "results" / "noise.json"))
     args = ap.parse_args(argv)
     from run import machine
@@ -328,7 +332,8 @@ def main(argv=None) -> int:
     if args.synthetic_frames:
         rows.append(bench_synthetic(args.synthetic_model, args.synthetic_frames, args.synthetic_max_iterations))
         keep(rows[-1])
-    studies = [study(args.study_model, args.study_frames, args.study, args.study_noise_scale)] if args.study else []
+    studies = [study(args.study_model, args.study_frames, args.study, args.study_noise_scale,
+                     args.study_constants)] if args.study else []
     print(f"{'problem':<26} {'solve s':>8} {'EM s':>8} {'iters':>6} {'E-steps':>7} {'s/iter':>7} {'s/E-step':>8} "
           f"{'iter/solve':>10} {'cap':>4} conv")
     for r in [r for r in rows if "em_seconds" in r]:

@@ -451,7 +451,8 @@ def estimate_noise(model: KinematicModel, Ys, priors: Priors, *, per: str = "sen
     lay = _Layout(model, base, full.p_idx, per, drift)
     th = lay.theta_of(base)
     floor = _Theta(th.uV + np.log(VARIANCE_FLOOR), th.uR + np.log(VARIANCE_FLOOR), th.x0p, th.s0p)
-    em_cfg = replace(cfg, outliers=None, robust=None, warn=False, marginals=False, verbose=False, callback=None)
+    em_cfg = replace(cfg, outliers=None, robust=None, warn=False, marginals=False, verbose=False, callback=None,
+                     constants="map")
     n_obs = 1.0
 
     n_estep = [0]
@@ -466,7 +467,7 @@ def estimate_noise(model: KinematicModel, Ys, priors: Priors, *, per: str = "sen
 
     # the samples left out: the smoother's own rule at the starting noise
     if initial is None:
-        first = solve_problem(full, replace(cfg, warn=False, marginals=False))
+        first = solve_problem(full, replace(cfg, warn=False, marginals=False, constants="map"))
     else:
         _check_initial(initial, full)
         first = initial

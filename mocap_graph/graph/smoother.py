@@ -65,6 +65,8 @@ __all__ = [
 #: Frames linearised and eliminated per GTSAM call. Memory stays bounded and the cost per frame
 #: flat (one graph over 20 000 frames costs 1.8x per frame and 2.4 GB; README "Performance").
 CHUNK = 1000
+#: ``SmootherConfig.constants``: the joint MAP's constants, or their marginal posterior's mode
+CONSTANTS = ("map", "marginal")
 
 
 @dataclass(frozen=True)
@@ -185,6 +187,15 @@ class SmootherConfig:
     ``acceleration`` (False): add the geodesic acceleration to each Gauss-Newton step
     (:func:`geodesic_acceleration`; one more linear solve per iteration — on the synthetic
     five-finger hand it did not reduce the iterations, so it is off by default).
+
+    ``constants`` (``"map"``): the constants of the joint MAP, or ``"marginal"``: after the
+    MAP, move them to the mode of their marginal posterior (Laplace over the frames, frames
+    following: :mod:`.marginal_mode`), which removes the joint MAP's bias along weakly and
+    nonlinearly determined directions (on 300-frame 3-link-arm trials the 95% intervals of the
+    time-varying entries covered 0.87 at the MAP and 0.93 at the marginal mode; no change on
+    1 000-frame trials); ``SmootherResult.info["constants"]`` reports its iterations and each
+    constant's move in standard errors. It costs one Gauss-Newton solve and ``2 nW`` Jacobian
+    evaluations per iteration, and the objective ends a little above the MAP's.
     """
 
     max_iter: int = 50
@@ -202,11 +213,14 @@ class SmootherConfig:
     rotations: str = "manifold"
     acceleration: bool = False
     nonmonotone: int = 5
+    constants: str = "map"
 
     def __post_init__(self) -> None:
         from ..kinematics import check_rotations
 
         check_rotations(self.rotations)
+        if self.constants not in CONSTANTS:
+            raise OptionError(f"constants must be one of {', '.join(map(repr, CONSTANTS))}, got {self.constants!r}")
         if self.init not in ("auto",) + STARTS:
             raise OptionError(f"init must be 'auto' or one of {', '.join(map(repr, STARTS))}, got {self.init!r}")
         _check_number("SmootherConfig.max_iter", self.max_iter, low=0, integer=True)
@@ -1084,6 +1098,10 @@ def solve_problem(problem: GraphProblem, config: SmootherConfig | None = None,
                 notes.append(f"the solution from the {best.name!r} start fitted far worse than the noise "
                              f"model (χ² per observed row {first_chi2:.3g} > {cfg.divergence_chi2:g}): "
                              f"solved from the other starts, the {winner!r} start won (χ² {chi2:.3g})")
+        gradient_norm = _gradient_norm(run.work, run.Xp, run.w)
+        constants_info = {"method": "map"}
+        if cfg.constants == "marginal" and run.work.nPa and run.work.nWa:
+            constants_info = _to_marginal_mode(run, notes)
         t_solve = time.perf_counter() - t1
         t2 = time.perf_counter()
         result = _finish(run.work, run.Xp, run.w, run.F, cfg, run.history, run.converged)
@@ -1095,7 +1113,7 @@ def solve_problem(problem: GraphProblem, config: SmootherConfig | None = None,
         result.info.update({
             "restarts": restarts, "measurement_chi2": chi2, "start": winner,
             "start_objectives": start_objectives, "failed_starts": failed,
-            "stop_reason": run.stop, "gradient_norm": _gradient_norm(run.work, run.Xp, run.w),
+            "stop_reason": run.stop, "gradient_norm": gradient_norm, "constants": constants_info,
             "outliers": all_masks, "outlier_rounds": run.rounds, "n_outliers": n_out,
             "prescreened": screened, "swaps": swaps, "blame_changes": run.blame_changes,
         })
@@ -1124,6 +1142,30 @@ def solve_problem(problem: GraphProblem, config: SmootherConfig | None = None,
             for msg in notes:
                 warnings.warn(msg, MocapGraphWarning, stacklevel=3)
         return result
+
+
+def _to_marginal_mode(run: _Run, notes: list[str]) -> dict:
+    """Move ``run``'s answer from the joint MAP to the constants' marginal mode
+    (:func:`.marginal_mode.marginal_mode`); on failure keep the MAP and say so."""
+    from .marginal_mode import marginal_mode
+
+    F_map = run.F
+    try:
+        with np.errstate(all="ignore"):
+            mm = marginal_mode(run.work, run.Xp, run.w)
+            F = run.work.objective(mm.Xp, mm.w)
+    except (np.linalg.LinAlgError, MocapGraphError) as exc:
+        notes.append(f"the constants' marginal mode could not be computed ({exc}); the joint MAP is returned")
+        return {"method": "map", "failed": str(exc)}
+    info = {"method": "marginal", "iterations": mm.iterations, "converged": mm.converged,
+            "steps": mm.steps, "shift_se": mm.shift_se, "objective_map": F_map, "objective": float(F)}
+    if not (mm.converged and np.isfinite(F) and np.all(np.isfinite(mm.w))):
+        notes.append(f"the constants' marginal mode did not converge ({mm.iterations} iterations, last step "
+                     f"{mm.steps[-1] if mm.steps else float('nan'):.3g} standard errors); the joint MAP is returned")
+        info["method"] = "map"
+        return info
+    run.Xp, run.w, run.F = mm.Xp, mm.w, float(F)
+    return info
 
 
 def _safe_objective(problem: GraphProblem, s: _Start) -> float:
