@@ -6,7 +6,9 @@ it restores against seeded simulations of the 3-link arm."""
 from __future__ import annotations
 
 import dataclasses
+import sys
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -21,26 +23,20 @@ from mocap_graph.noise import simulate_noise_model
 from mocap_graph.priors import Priors
 from mocap_graph.validation import state_errors
 
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "bench"))
+
 PLAIN = SmootherConfig(outliers=None, warn=False)
 MARGINAL = dataclasses.replace(PLAIN, constants="marginal")
 
 
 def arm_family(seed: int, frames: int = 300):
-    """The 3-link arm of bench/bench_noise.py's study: markers 2 and 0.5, orientation sensors
-    0.01 and 0.02 rad, drift 0.3 (base), 0.02 (shoulder), 0.1 and 0.01 rad (hinges) per frame,
-    the constants' prior mean 0.3 prior std from the truth; the true noise in the priors."""
-    rng = np.random.default_rng(seed)
-    arm = mg.three_link_arm()
-    m = arm.model
-    rates = {"base": 0.3, "shoulder": 0.02, "upper_arm": 0.1, "forearm": 0.01}
-    drift = np.array([rates[n.split(".")[0]] if m.state_type[i] == 1 else 0.0 for i, n in enumerate(m.state_names)])
-    std = {"upper_marker": 2.0, "hand_marker": 0.5, "upper_imu": 0.01, "hand_imu": 0.02}
-    ss = np.array([std[n] for n in m.sensor_names()])
-    x0 = arm.x_true_base.copy()
-    c = m.constant_indices
-    x0[c] += 0.3 * np.sqrt(np.diag(arm.priors().S0))[c] * rng.standard_normal(c.size)
-    pr = arm.priors(x0=x0)
-    sim = simulate_noise_model(m, frames, x_first=arm.x_true_base, drift_std=drift, sensor_std=ss, seed=rng)
+    """The 3-link arm family of bench/bench_noise.py's study (markers 2 and 0.5, orientation
+    sensors 0.01 and 0.02 rad, drift 0.3 (base), 0.02 (shoulder), 0.1 and 0.01 rad (hinges) per
+    frame, the constants' prior mean 0.3 prior std from the truth), with the true noise in the
+    priors: (model, simulation, sensor std, priors)."""
+    import bench_noise
+
+    m, sim, drift, ss, pr = bench_noise.synthetic("arm", frames, seed)
     V = np.zeros_like(pr.V)
     for i, s in enumerate(ss):
         r = m.sensor_r_rows(i)
