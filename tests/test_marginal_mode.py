@@ -65,14 +65,15 @@ def _log_det_frames(problem, Xp, w) -> float:
 
 def test_log_det_gradient_matches_differences_of_the_log_determinant():
     """c_k = Σ_t tr(Σ_t|W A_tᵀ ∂A_t/∂w_k) against ½ (log det H_XX(w + h e_k) - log det H_XX(w - h e_k)) / 2h
-    at fixed frames, on the arm (slides and rotation constants on the manifold)."""
+    at fixed frames, on the arm (slides and rotation constants on the manifold; a rotation joint
+    among the frames' coordinates), by both routes of the mixed second derivative."""
     m, sim, _, pr = arm_family(3, frames=80)
     res = mg.smooth(m, sim.Y, pr, config=dataclasses.replace(PLAIN, marginals=False))
     prob = res.problem
     Xp = [res.estimate.X[:, prob.p_idx]]
     w = res.estimate.X[0, prob.w_idx]
     _, _, chains, _ = solve_linear(prob, Xp, w)
-    c = mm.log_det_gradient(prob, Xp, w, chains)
+    routes = {r: mm.log_det_gradient(prob, Xp, w, chains, route=r) for r in ("w", "x")}
     ref = np.zeros(prob.nWa)
     for k in range(prob.nWa):
         h = 1e-4 * max(1.0, abs(w[k]))
@@ -80,7 +81,8 @@ def test_log_det_gradient_matches_differences_of_the_log_determinant():
         e[k] = h
         ref[k] = 0.25 * (_log_det_frames(prob, Xp, prob.retract_w(w, e)) - _log_det_frames(prob, Xp, prob.retract_w(w, -e))) / h
     assert np.max(np.abs(ref)) > 1e-2  # the arm's log-determinant does depend on its constants
-    np.testing.assert_allclose(c, ref, rtol=1e-4, atol=1e-6 * np.max(np.abs(ref)))
+    for route, c in routes.items():  # differences over the constants, or over the frames' coordinates
+        np.testing.assert_allclose(c, ref, rtol=1e-4, atol=1e-6 * np.max(np.abs(ref)), err_msg=route)
 
 
 def test_linear_model_marginal_mode_is_the_map():

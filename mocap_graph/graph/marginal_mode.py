@@ -19,8 +19,9 @@ whose gradient in the constants is ``g_W + c`` with
     c_k = ½ tr(H_XX⁻¹ ∂H_XX/∂w_k) = Σ_t tr(Σ_{t|W} A_tᵀ ∂A_t/∂w_k),
 
 ``Σ_{t|W}`` frame ``t``'s covariance given the constants (the frame chain's marginals with
-``Σ_W = 0``, :mod:`.marginals`) and ``∂A_t/∂w_k`` by central differences (on the manifold for
-rotation constants). The derivative is taken at fixed ``X``; the dependence through ``X*(W)``
+``Σ_W = 0``, :mod:`.marginals`) and ``∂A_t/∂w_k = ∂B_t[:, k]/∂X_t`` by central differences
+over the constants or over the frame coordinates, whichever are fewer (on the manifold for
+rotations). The derivative is taken at fixed ``X``; the dependence through ``X*(W)``
 is dropped (on the arm, the mode with it, found by differences of the whole profile, gave the
 same coverage: docs/noise.md). Each iteration is one Newton step of the joint system with the
 extra gradient,
@@ -64,18 +65,29 @@ class MarginalMode:
 
 
 def log_det_gradient(problem: GraphProblem, Xp: list[np.ndarray], w: np.ndarray, chains,
-                     step: float = 1e-5) -> np.ndarray:
+                     step: float = 1e-5, route: str = "auto") -> np.ndarray:
     """``c`` (nWa,) of the module docstring at (Xp, w): ``c_k = ½ ∂/∂w_k log det H_XX`` at fixed
-    ``X``; ``chains`` the frame chains of a Gauss-Newton solve at (Xp, w) (:func:`.smoother.solve_linear`);
-    ``step`` the relative difference step (``h_k = step * max(1, |w_k|)``)."""
-    nwa = problem.nWa
+    ``X``; ``chains`` the frame chains of a Gauss-Newton solve at (Xp, w)
+    (:func:`.smoother.solve_linear`); ``step`` the relative difference step.
+
+    ``∂A_t/∂w_k = ∂B_t[:, k]/∂X_t`` (mixed second derivatives of the whitened residual ``e_t``),
+    so the differences can run over either side: ``route="w"`` differences ``A`` over each
+    constant (``2 nW`` evaluations of the trial), ``"x"`` differences ``B`` over each frame
+    coordinate, every frame at once (``2 nP`` evaluations), ``"auto"`` the cheaper one (gait2354
+    with its constants: 2 x 23 instead of 2 x 180)."""
+    nwa, npa = problem.nWa, problem.nPa
+    if route == "auto":
+        route = "x" if npa < nwa else "w"
+    if route not in ("w", "x"):
+        raise ValueError(f"route must be 'auto', 'w' or 'x', got {route!r}")
     c = np.zeros(nwa)
-    h = step * np.maximum(1.0, np.abs(w))
+    hw = step * np.maximum(1.0, np.abs(w))
     shifted = []
-    for k in range(nwa):
-        e = np.zeros(nwa)
-        e[k] = h[k]
-        shifted.append((problem.retract_w(w, e), problem.retract_w(w, -e)))
+    if route == "w":
+        for k in range(nwa):
+            e = np.zeros(nwa)
+            e[k] = hw[k]
+            shifted.append((problem.retract_w(w, e), problem.retract_w(w, -e)))
     for i, (ch, X) in enumerate(zip(chains, Xp)):
         if ch is None:
             continue
@@ -83,20 +95,39 @@ def log_det_gradient(problem: GraphProblem, Xp: list[np.ndarray], w: np.ndarray,
         Y = problem.Ys[i]
         for a in range(0, X.shape[0], CHUNK):
             b = min(a + CHUNK, X.shape[0])
-            wh = problem.whitening(Y[a:b])
-            A = problem.evaluate_block(Y[a:b], wh, X[a:b], w).A_meas
+            Yc, Xc = Y[a:b], X[a:b]
+            wh = problem.whitening(Yc)
+            A = problem.evaluate_block(Yc, wh, Xc, w).A_meas
             M = np.einsum("tri,tij->trj", A, cond[a:b])  # A_t Σ_{t|W}
-            for k, (wp, wm) in enumerate(shifted):
-                dA = problem.evaluate_block(Y[a:b], wh, X[a:b], wp).A_meas
-                dA -= problem.evaluate_block(Y[a:b], wh, X[a:b], wm).A_meas
-                c[k] += float(np.sum(M * dA)) / (2.0 * h[k])
+            if route == "w":
+                for k, (wp, wm) in enumerate(shifted):
+                    dA = problem.evaluate_block(Yc, wh, Xc, wp).A_meas
+                    dA -= problem.evaluate_block(Yc, wh, Xc, wm).A_meas
+                    c[k] += float(np.sum(M * dA)) / (2.0 * hw[k])
+            else:
+                # Σ_t Σ_{r,j} M_t[r, j] ∂B_t[r, k]/∂X_tj, with X_t ⊕ ±h e_j on every frame at once
+                hx = step * np.maximum(1.0, np.abs(Xc))  # (T, nP)
+                for j in range(npa):
+                    d = np.zeros_like(Xc)
+                    d[:, j] = hx[:, j]
+                    dB = problem.evaluate_block(Yc, wh, problem.retract_frame(Xc, d), w).B_meas
+                    dB -= problem.evaluate_block(Yc, wh, problem.retract_frame(Xc, -d), w).B_meas
+                    c += np.einsum("tr,trk->k", M[:, :, j] / (2.0 * hx[:, j:j + 1]), dB)
     return c
 
 
 def marginal_mode(problem: GraphProblem, Xp: list[np.ndarray], w: np.ndarray, *, max_iter: int = 20,
-                  tol: float = 1e-3, step: float = 1e-5) -> MarginalMode:
+                  tol: float = 1e-3, step: float = 1e-5, max_step: float = 1.0,
+                  max_shift: float = 5.0) -> MarginalMode:
     """Newton iterations from (Xp, w) (normally the joint MAP) to the constants' marginal mode
-    (module docstring). Needs frame variables and constants (``problem.nPa``, ``nWa`` > 0)."""
+    (module docstring). Needs frame variables and constants (``problem.nPa``, ``nWa`` > 0).
+
+    Safeguards: a step whose largest ``|ΔW| / se`` exceeds ``max_step`` is scaled down to it
+    (the Gauss-Newton Hessian ignores the curvature of the log-determinant); a constant that
+    ends more than ``max_shift`` standard errors from the start stops the iterations, not
+    converged: the correction is a second-order one, and that far from the MAP the Laplace
+    approximation it rests on is not to be trusted (on gait2354 with its 180 constants, many
+    determined by the prior only, the plain iteration ran off by 50 standard errors)."""
     from .smoother import solve_linear
 
     if not (problem.nPa and problem.nWa):
@@ -116,12 +147,15 @@ def marginal_mode(problem: GraphProblem, Xp: list[np.ndarray], w: np.ndarray, *,
         c = log_det_gradient(problem, Xp, w, chains, step)
         dW = dw - Sig_W @ c
         dX = [back_substitute(ch, dW) for ch in chains]
-        Xp, w = problem.retract(Xp, w, dX, dW)
-        steps.append(float(np.max(np.abs(dW) / se)))
-        if not np.isfinite(steps[-1]):
+        size = float(np.max(np.abs(dW) / se))
+        steps.append(size)
+        if not np.isfinite(size):
             break
-        if steps[-1] < tol:
+        Xp, w = problem.retract(Xp, w, dX, dW, min(1.0, max_step / size) if size > 0 else 1.0)
+        if size < tol:
             converged = True
+            break
+        if np.max(np.abs(problem.minus_w(w, w_start)) / se0) > max_shift:
             break
     assert se0 is not None
     return MarginalMode(Xp, w, len(steps), converged, problem.minus_w(w, w_start) / se0, steps)

@@ -1160,8 +1160,10 @@ def _to_marginal_mode(run: _Run, notes: list[str]) -> dict:
     info = {"method": "marginal", "iterations": mm.iterations, "converged": mm.converged,
             "steps": mm.steps, "shift_se": mm.shift_se, "objective_map": F_map, "objective": float(F)}
     if not (mm.converged and np.isfinite(F) and np.all(np.isfinite(mm.w))):
+        far = float(np.max(np.abs(mm.shift_se))) if mm.shift_se.size else 0.0
         notes.append(f"the constants' marginal mode did not converge ({mm.iterations} iterations, last step "
-                     f"{mm.steps[-1] if mm.steps else float('nan'):.3g} standard errors); the joint MAP is returned")
+                     f"{mm.steps[-1] if mm.steps else float('nan'):.3g} standard errors, largest move {far:.3g} "
+                     "standard errors); the joint MAP is returned")
         info["method"] = "map"
         return info
     run.Xp, run.w, run.F = mm.Xp, mm.w, float(F)
