@@ -1157,13 +1157,16 @@ def _to_marginal_mode(run: _Run, notes: list[str]) -> dict:
     except (np.linalg.LinAlgError, MocapGraphError) as exc:
         notes.append(f"the constants' marginal mode could not be computed ({exc}); the joint MAP is returned")
         return {"method": "map", "failed": str(exc)}
-    info = {"method": "marginal", "iterations": mm.iterations, "converged": mm.converged,
-            "steps": mm.steps, "shift_se": mm.shift_se, "objective_map": F_map, "objective": float(F)}
+    names = [run.work.model.state_names[i] for i in run.work.w_idx]
+    info = {"method": "marginal", "iterations": mm.iterations, "converged": mm.converged, "steps": mm.steps,
+            "shift_se": {n: float(v) for n, v in zip(names, mm.shift_se)},
+            "objective_map": F_map, "objective": float(F)}
     if not (mm.converged and np.isfinite(F) and np.all(np.isfinite(mm.w))):
         far = float(np.max(np.abs(mm.shift_se))) if mm.shift_se.size else 0.0
+        worst = names[int(np.argmax(np.abs(mm.shift_se)))] if mm.shift_se.size else "-"
         notes.append(f"the constants' marginal mode did not converge ({mm.iterations} iterations, last step "
                      f"{mm.steps[-1] if mm.steps else float('nan'):.3g} standard errors, largest move {far:.3g} "
-                     "standard errors); the joint MAP is returned")
+                     f"standard errors, {worst}); the joint MAP is returned")
         info["method"] = "map"
         return info
     run.Xp, run.w, run.F = mm.Xp, mm.w, float(F)
