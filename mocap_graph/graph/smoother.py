@@ -191,11 +191,14 @@ class SmootherConfig:
     ``constants`` (``"map"``): the constants of the joint MAP, or ``"marginal"``: after the
     MAP, move them to the mode of their marginal posterior (Laplace over the frames, frames
     following: :mod:`.marginal_mode`), which removes the joint MAP's bias along weakly and
-    nonlinearly determined directions (on 300-frame 3-link-arm trials the 95% intervals of the
-    time-varying entries covered 0.87 at the MAP and 0.93 at the marginal mode; no change on
-    1 000-frame trials); ``SmootherResult.info["constants"]`` reports its iterations and each
-    constant's move in standard errors. It costs one Gauss-Newton solve and ``2 nW`` Jacobian
-    evaluations per iteration, and the objective ends a little above the MAP's.
+    nonlinearly determined directions (on 60 seeded 300-frame 3-link-arm trials the 95% intervals
+    of the time-varying entries covered 0.82 of the truth at the MAP and 0.89 at the marginal
+    mode, median 0.90 and 0.95; at 1 000 frames 0.93 and 0.94: docs/noise.md); it gives up and
+    keeps the MAP where it would move a constant over 5 standard errors (gait2354 with its
+    constants, the five-finger hand); ``SmootherResult.info["constants"]`` reports its
+    iterations and each constant's move in standard errors. It costs one Gauss-Newton solve and
+    ``2 min(nP, nW)`` Jacobian evaluations per iteration, and the objective ends a little above
+    the MAP's.
     """
 
     max_iter: int = 50
