@@ -91,7 +91,7 @@ from .priors import Priors, check_priors
 from .residuals import evaluate_residuals
 from .simulate import Simulation
 
-__all__ = ["NoiseEstimate", "estimate_noise", "simulate_noise_model"]
+__all__ = ["NoiseEstimate", "add_sensor_noise", "estimate_noise", "simulate_noise_model"]
 
 #: Smallest variance the M-step returns, relative to the starting one (a sensor that fits
 #: perfectly would otherwise drive its variance, and the likelihood, to infinity).
@@ -692,6 +692,28 @@ def _loose_sensors(model: KinematicModel, lay: _Layout, std_v: np.ndarray) -> li
 
 
 # ------------------------------------------------------------------ the model EM assumes
+def add_sensor_noise(model: KinematicModel, Y_clean, sensor_std, seed=None) -> np.ndarray:
+    """``Y_clean`` (T, nY) with each sensor's noise added, std ``sensor_std`` (n_sensors,) in its
+    residual's units (as :func:`simulate_noise_model`): ``y = p + σ n`` for markers and
+    goniometers, ``y = q ⊗ [√(1 - |σ n|²), σ n]`` for quaternion sensors. New noise on the same
+    motion: ``add_sensor_noise(model, sim.Y_clean, std, rng)``."""
+    rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+    Y0 = np.asarray(Y_clean, float)
+    ss = np.asarray(sensor_std, float).ravel()
+    if ss.size != model.n_sensors:
+        raise OptionError(f"sensor_std has {ss.size} entries, expected {model.n_sensors}")
+    Y = Y0.copy()
+    for i, s in enumerate(model.sensor_segments):
+        rows = model.sensor_y_rows(i)
+        if SensorType(model.sensor[s]) == SensorType.QUATERNION:
+            n = ss[i] * rng.standard_normal((Y0.shape[0], 3))
+            w = np.sqrt(np.maximum(1.0 - np.sum(n**2, axis=1), 0.0))
+            Y[:, rows] = quat_multiply(Y0[:, rows], np.column_stack([w, n]))
+        else:
+            Y[:, rows] += ss[i] * rng.standard_normal(Y0[:, rows].shape)
+    return Y
+
+
 def simulate_noise_model(model: KinematicModel, n_frames: int, *, x_first, drift_std, sensor_std,
                          dt: float = 1.0, missing_fraction: float = 0.0,
                          seed: int | np.random.Generator | None = None) -> Simulation:
@@ -725,16 +747,7 @@ def simulate_noise_model(model: KinematicModel, n_frames: int, *, x_first, drift
         if model.sensor[s] == SensorType.QUATERNION:
             dummy[model.sensor_y_rows(i).start] = 1.0
     Y0 = evaluate_residuals(model, np.broadcast_to(dummy, (n_frames, model.nY)), X, jacobian=False).prediction
-    Y = Y0.copy()
-    for i, s in enumerate(model.sensor_segments):
-        rows = model.sensor_y_rows(i)
-        st = SensorType(model.sensor[s])
-        if st == SensorType.QUATERNION:
-            n = ss[i] * rng.standard_normal((n_frames, 3))
-            w = np.sqrt(np.maximum(1.0 - np.sum(n**2, axis=1), 0.0))
-            Y[:, rows] = quat_multiply(Y0[:, rows], np.column_stack([w, n]))
-        else:
-            Y[:, rows] += ss[i] * rng.standard_normal(Y0[:, rows].shape)
+    Y = add_sensor_noise(model, Y0, ss, rng)
     if missing_fraction > 0:
         if not (0 <= missing_fraction < 1):
             raise OptionError(f"missing_fraction must be in [0, 1), got {missing_fraction}")

@@ -323,6 +323,7 @@ def state_errors(estimate: Estimate | np.ndarray, X_true, *, model: KinematicMod
     ``estimate``: an :class:`~mocap_graph.results.Estimate` or (T, nX) states (then ``model``
     is needed); works for additive (``compat``) rotation vectors of any size too.
     """
+    from .graph.smoother import periodic_hinges
     from .manifold import rotation_triplets, state_minus
     from .model import JointType
 
@@ -334,8 +335,7 @@ def state_errors(estimate: Estimate | np.ndarray, X_true, *, model: KinematicMod
     rot = rotation_triplets(np.arange(model.nX), model.x_start[model.joint == JointType.ROTATION])
     e = state_minus(X, Xt, rot)
     if wrap_hinges:
-        seg_of = np.repeat(np.arange(model.n_segments), model.x_size)
-        h = np.flatnonzero((model.joint[seg_of] == JointType.HINGE) & (model.sensor[seg_of] != SensorType.GONIOMETER))
+        h = np.flatnonzero(periodic_hinges(model))
         e[..., h] = (e[..., h] + np.pi) % (2 * np.pi) - np.pi
     return e
 

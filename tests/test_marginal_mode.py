@@ -17,9 +17,8 @@ import mocap_graph as mg
 from mocap_graph.errors import MocapGraphWarning, OptionError
 from mocap_graph.graph import marginal_mode as mm
 from mocap_graph.graph.smoother import SmootherConfig, solve_linear
-from mocap_graph.kinematics import quat_multiply
-from mocap_graph.model import KinematicModel, Segment, SensorType
-from mocap_graph.noise import simulate_noise_model
+from mocap_graph.model import KinematicModel, Segment
+from mocap_graph.noise import add_sensor_noise, simulate_noise_model
 from mocap_graph.priors import Priors
 from mocap_graph.validation import state_errors
 
@@ -42,19 +41,6 @@ def arm_family(seed: int, frames: int = 300):
         r = m.sensor_r_rows(i)
         V[r, r] = np.eye(r.stop - r.start) * s**2
     return m, sim, ss, dataclasses.replace(pr, V=V, R=np.diag(drift**2))
-
-
-def _redraw(m, Y_clean, ss, rng) -> np.ndarray:
-    """New measurement noise on the same motion (the simulation's noise model)."""
-    Y = Y_clean.copy()
-    for i, s in enumerate(m.sensor_segments):
-        rows = m.sensor_y_rows(i)
-        if m.sensor[s] == SensorType.QUATERNION:
-            n = ss[i] * rng.standard_normal((Y.shape[0], 3))
-            Y[:, rows] = quat_multiply(Y_clean[:, rows], np.column_stack([np.sqrt(1 - np.sum(n**2, 1)), n]))
-        else:
-            Y[:, rows] += ss[i] * rng.standard_normal(Y[:, rows].shape)
-    return Y
 
 
 def _log_det_frames(problem, Xp, w) -> float:
@@ -113,7 +99,7 @@ def test_marginal_mode_removes_the_maps_bias_on_one_arm_trajectory():
     rng = np.random.default_rng(1007)
     z_map, z_marg = [], []
     for _ in range(12):
-        Y = _redraw(m, sim.Y_clean, ss, rng)
+        Y = add_sensor_noise(m, sim.Y_clean, ss, rng)
         for cfg, out in ((PLAIN, z_map), (MARGINAL, z_marg)):
             e = mg.smooth(m, Y, pr, config=cfg).estimate
             out.append(state_errors(e.X[:1], sim.X_true[:1], model=m)[0, k] / e.Err[0, k])

@@ -973,14 +973,17 @@ def _without(problem: GraphProblem, masks: list[np.ndarray], robust: RobustLoss 
     return out
 
 
+def periodic_hinges(model: KinematicModel) -> np.ndarray:
+    """(nX,) bool: the hinge angles whose segment carries no goniometer. The measurements depend
+    on them only through rotations, which repeat every 2π (the smoother unwraps them;
+    :func:`mocap_graph.validation.state_errors` scores them modulo 2π)."""
+    seg_of = np.repeat(np.arange(model.n_segments), model.x_size)
+    return (model.joint[seg_of] == JointType.HINGE) & (model.sensor[seg_of] != SensorType.GONIOMETER)
+
+
 def _hinge_columns(problem: GraphProblem) -> np.ndarray:
-    """Columns of Xp holding hinge angles whose segment carries no goniometer: the measurements
-    depend on them only through rotations, which repeat every 2π."""
-    m = problem.model
-    seg_of = np.repeat(np.arange(m.n_segments), m.x_size)
-    k = seg_of[problem.p_idx]
-    keep = (m.joint[k] == JointType.HINGE) & (m.sensor[k] != SensorType.GONIOMETER)
-    return np.flatnonzero(keep)
+    """Columns of Xp holding :func:`periodic_hinges`."""
+    return np.flatnonzero(periodic_hinges(problem.model)[problem.p_idx])
 
 
 def _unwrap(problem: GraphProblem, Xp_list: list[np.ndarray]) -> tuple[list[np.ndarray], bool]:
