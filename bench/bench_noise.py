@@ -254,14 +254,17 @@ def bench_synthetic(model_name: str, frames: int, max_iterations: int = 100) -> 
     return row
 
 
-def study(model_name: str, frames: int, n_seeds: int, noise_scale: float = 1.0, constants: str = "map") -> dict:
+def study(model_name: str, frames: int, n_seeds: int, noise_scale: float = 1.0, constants: str = "map",
+          starts: int | None = None) -> dict:
     from mocap_graph.graph.smoother import SmootherConfig
 
     per_seed = []
     for seed in range(n_seeds):
         m, sim, drift, ss, pr = synthetic(model_name, frames, seed, noise_scale=noise_scale)
         t = time.perf_counter()
-        est = estimate_noise(m, sim.Y, pr, uncertainty="none", config=SmootherConfig(constants=constants))
+        kw = {} if starts is None else {"starts": starts}
+        est = estimate_noise(m, sim.Y, pr, uncertainty="none", config=SmootherConfig(constants=constants), **kw)
+        kept = next(r["start"] for r in est.info["starts"] if r["kept"]) if est.info["starts"] else 0
         p = est.result.problem.p_idx
         z = coverage_z(est.result, sim.X_true)
         L, rnd = np.array(est.log_likelihood), np.array(est.info["round"])
@@ -269,13 +272,15 @@ def study(model_name: str, frames: int, n_seeds: int, noise_scale: float = 1.0, 
         per_seed.append({"seed": seed, "seconds": time.perf_counter() - t, "iterations": est.iterations,
                          "sensor_ratio": [est.sensor_std[n] / s for n, s in zip(m.sensor_names(), ss)],
                          "drift_ratio": [est.drift_std[m.state_names[i]] / drift[i] for i in p],
-                         "coverage95": float(np.mean(np.abs(z) < 1.959964)), "likelihood_fell": bool(falls)})
+                         "coverage95": float(np.mean(np.abs(z) < 1.959964)), "likelihood_fell": bool(falls),
+                         "start_kept": int(kept), "start_log_likelihoods": [r["log_likelihood"] for r in est.info["starts"]]})
         print(f"  seed {seed}: {per_seed[-1]['seconds']:.1f} s, {est.iterations} iterations, coverage "
-              f"{per_seed[-1]['coverage95']:.3f}", flush=True)
+              f"{per_seed[-1]['coverage95']:.3f}, start {kept + 1} kept", flush=True)
     v = np.median([r["sensor_ratio"] for r in per_seed], axis=0)
     d = np.median([r["drift_ratio"] for r in per_seed], axis=0)
     cov = float(np.mean([r["coverage95"] for r in per_seed]))
-    scale = ("" if noise_scale == 1.0 else f"_noise{noise_scale:g}") + ("" if constants == "map" else f"_{constants}")
+    scale = (("" if noise_scale == 1.0 else f"_noise{noise_scale:g}") + ("" if constants == "map" else f"_{constants}")
+             + ("" if starts is None else f"_starts{starts}"))
     return {"problem": f"study_{model_name}_{frames}x{n_seeds}{scale}", "per_seed": per_seed,
             "median_sensor_ratio": v.tolist(), "median_drift_ratio": d.tolist(), "coverage95": cov,
             "acceptance": {"markers_within_10pct": bool(np.all(np.abs(v - 1) < 0.10)),
@@ -307,6 +312,8 @@ def main(argv=None) -> int:
                     help="every sensor's noise std times this (the rest of the family unchanged)")
     ap.add_argument("--study-constants", choices=("map", "marginal"), default="map",
                     help="SmootherConfig.constants of the study's final smoother result")
+    ap.add_argument("--study-starts", type=int, default=None,
+                    help="estimate_noise's starts (default: its own default)")
     ap.add_argument("--out", default=str(Path(__file__).resolve().parent / "results" / "noise.json"))
     args = ap.parse_args(argv)
     from run import machine
@@ -333,7 +340,7 @@ def main(argv=None) -> int:
         rows.append(bench_synthetic(args.synthetic_model, args.synthetic_frames, args.synthetic_max_iterations))
         keep(rows[-1])
     studies = [study(args.study_model, args.study_frames, args.study, args.study_noise_scale,
-                     args.study_constants)] if args.study else []
+                     args.study_constants, args.study_starts)] if args.study else []
     print(f"{'problem':<26} {'solve s':>8} {'EM s':>8} {'iters':>6} {'E-steps':>7} {'s/iter':>7} {'s/E-step':>8} "
           f"{'iter/solve':>10} {'cap':>4} conv")
     for r in [r for r in rows if "em_seconds" in r]:

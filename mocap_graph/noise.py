@@ -60,6 +60,18 @@ is exact by Fisher's identity (``∂/∂u_g log p(Y|θ) = E[∂/∂u_g log p(Y, 
 curvature at the optimum, not a bootstrap: it assumes the model (Brownian motion, Gaussian
 noise) is right.
 
+**Several maxima.** ``log p(Y | θ)`` can have more than one maximum, and EM climbs to the one
+above its start. On the 3-link arm, whose upper-arm hinge and elbow both swing the hand, EM from
+the original's settings ends on 3 of 60 seeded 300-frame trials with the two hinges' drift rates
+swapped (the upper arm's 0.07x, the elbow's 10x the truth), 400 nats below the maximum near the
+true noise, and the intervals cover 0.1-0.3 instead of 0.9 (docs/noise.md, 'Several maxima').
+So EM runs from the given noise and from ``starts - 1`` others, every std times ``10^u`` with
+``u`` from a scrambled Sobol sequence on ``[-start_spread, start_spread]`` (a factor of 10 either
+way by default), all on the data and outlier set of the given start, and keeps the highest
+``log p(Y)``. ``info["starts"]`` lists each start's maximum, iterations and estimate; a warning
+says when only one start reached the highest of several maxima. Cost: ``starts`` times one EM
+run (the later outlier rounds and the curvature only once).
+
 Several trials (``Ys`` a list) share ``θ`` and the constants (:func:`~.graph.smoother.smooth_trials`).
 
 **Cost.** Every E-step is O(T): a smoother solve warm-started from the previous E-step's
@@ -98,6 +110,11 @@ __all__ = ["NoiseEstimate", "add_sensor_noise", "estimate_noise", "simulate_nois
 VARIANCE_FLOOR = 1e-8
 #: Step in log-std of the finite-difference curvature.
 CURVATURE_STEP = 0.05
+#: EM runs from the given noise and from this many minus one others (module docstring,
+#: 'Several maxima').
+DEFAULT_STARTS = 4
+#: Two starts whose final log p(Y) differ by less than this many nats reached the same maximum.
+SAME_MAXIMUM_NATS = 1.0
 #: A sensor is flagged when its estimated std exceeds this multiple of the median of its kind.
 LOOSE_SENSOR_FACTOR = 5.0
 
@@ -372,18 +389,36 @@ def _mask_outliers(model: KinematicModel, Ys: list[np.ndarray], masks: list[np.n
     return out
 
 
-def _check_options(per: str, drift: str, max_iterations, tol, uncertainty: str, outlier_rounds) -> None:
+def _spread_starts(th: _Theta, n: int, decades: float) -> list[_Theta]:
+    """``n`` further EM starts: every noise std of ``th`` times ``10^(decades·u)``, ``u`` in
+    [-1, 1] from a scrambled Sobol sequence (seed 0: the same starts every run); the first
+    frame's prior unchanged."""
+    if n <= 0:
+        return []
+    from scipy.stats import qmc
+
+    d = th.uV.size + th.uR.size
+    U = 2.0 * qmc.Sobol(d, scramble=True, seed=0).random_base2(int(np.ceil(np.log2(n))))[:n] - 1.0
+    step = 2.0 * np.log(10.0) * decades * U  # in log-variance: twice the log-std
+    return [_Theta(th.uV + u[:th.uV.size], th.uR + u[th.uV.size:], th.x0p.copy(), th.s0p.copy()) for u in step]
+
+
+def _check_options(per: str, drift: str, max_iterations, tol, uncertainty: str, outlier_rounds,
+                   starts=1, start_spread=1.0) -> None:
     if per not in ("sensor", "axis"):
         raise OptionError(f"per must be 'sensor' or 'axis', got {per!r}")
     if drift not in ("entry", "joint"):
         raise OptionError(f"drift must be 'entry' or 'joint', got {drift!r}")
     if uncertainty not in ("curvature", "none"):
         raise OptionError(f"uncertainty must be 'curvature' or 'none', got {uncertainty!r}")
-    for name, val in (("max_iterations", max_iterations), ("outlier_rounds", outlier_rounds)):
+    for name, val in (("max_iterations", max_iterations), ("outlier_rounds", outlier_rounds), ("starts", starts)):
         if not isinstance(val, (int, np.integer)) or isinstance(val, bool) or val < 1:
             raise OptionError(f"{name} must be an integer >= 1, got {val!r}")
     if not isinstance(tol, (int, float)) or isinstance(tol, bool) or not np.isfinite(tol) or tol < 0:
         raise OptionError(f"tol must be a finite number >= 0, got {tol!r}")
+    if (not isinstance(start_spread, (int, float)) or isinstance(start_spread, bool) or not np.isfinite(start_spread)
+            or start_spread <= 0):
+        raise OptionError(f"start_spread must be a finite number > 0 (decades), got {start_spread!r}")
 
 
 def _check_initial(initial: SmootherResult, full: GraphProblem) -> None:
@@ -414,6 +449,7 @@ def estimate_noise(model: KinematicModel, Ys, priors: Priors, *, per: str = "sen
                    estimate_x0: bool = False, max_iterations: int = 100, tol: float = 1e-5,
                    mode: int = 3, config: SmootherConfig | None = None, uncertainty: str = "curvature",
                    max_halvings: int = 6, outlier_rounds: int = 1, accelerate: bool = True,
+                   starts: int = DEFAULT_STARTS, start_spread: float = 1.0,
                    initial: SmootherResult | None = None) -> NoiseEstimate:
     """Estimate ``V`` (per sensor or per residual row) and ``R`` (per time-varying entry or per
     joint) by EM on the batch smoother (module docstring for the equations).
@@ -438,7 +474,7 @@ def estimate_noise(model: KinematicModel, Ys, priors: Priors, *, per: str = "sen
     its outlier rounds, the most expensive step on a long trial) — its data, priors (diagonal),
     mode and rotations must be those given here. Returns a :class:`NoiseEstimate`.
     """
-    _check_options(per, drift, max_iterations, tol, uncertainty, outlier_rounds)
+    _check_options(per, drift, max_iterations, tol, uncertainty, outlier_rounds, starts, start_spread)
     cfg = config or SmootherConfig()
     Ys = [Ys] if isinstance(Ys, np.ndarray) and np.ndim(Ys) == 2 else list(Ys)
     base = check_priors(model, priors)
@@ -483,19 +519,22 @@ def estimate_noise(model: KinematicModel, Ys, priors: Priors, *, per: str = "sen
     st: _Stats | None = None
     round_log: list[dict] = []
     em_masks = masks
-    for rnd in range(outlier_rounds):
-        em_masks = masks  # the set this round of EM leaves out
-        Y_use = _mask_outliers(model, Ys, masks)
+    start_log: list[dict] = []
+
+    def run_em(th_start: _Theta, Y_use: list[np.ndarray], X_start) -> dict:
+        """EM (SQUAREM-accelerated) from ``th_start`` on ``Y_use`` to its stopping rule."""
+        nonlocal n_obs
+        run: dict = {"history": [], "halvings": [], "steps": [], "seconds": [], "converged": False,
+                     "stalled": False}
         t0 = time.perf_counter()
-        res, st = solve(th, Y_use, X_cur)
-        seconds.append(time.perf_counter() - t0)
-        n_obs = max(float(st.nr.sum()), 1.0)
-        X_cur = [e.X for e in res.estimates]
-        history.append(st.loglik)
-        rounds.append(rnd)
-        halvings.append(0)
-        steps.append("start")
-        converged = False
+        res, st = solve(th_start, Y_use, X_start)
+        n_obs = max(float(st.nr.sum()), 1.0)  # the same rows for every start of a round
+        run["seconds"].append(time.perf_counter() - t0)
+        run["history"].append(st.loglik)
+        run["halvings"].append(0)
+        run["steps"].append("start")
+        run.update(th=th_start, st=st, X=[e.X for e in res.estimates])
+
         def em_step(th0: _Theta, st0: _Stats, X0) -> tuple[_Theta, _Stats, SmootherResult, int] | None:
             """One safeguarded EM step from (th0, st0): (theta, stats, result, halvings) or None."""
             target = lay.m_step(st0, th0, floor, estimate_x0)
@@ -510,19 +549,15 @@ def estimate_noise(model: KinematicModel, Ys, priors: Priors, *, per: str = "sen
             return None
 
         def accept(th1: _Theta, st1: _Stats, res1: SmootherResult, h: int, kind: str, t0: float) -> float:
-            nonlocal th, st, res, X_cur
-            assert st is not None
-            gain = st1.loglik - st.loglik
-            th, st, res = th1, st1, res1
-            X_cur = [e.X for e in res.estimates]
-            history.append(st.loglik)
-            rounds.append(rnd)
-            halvings.append(h)
-            steps.append(kind)
-            seconds.append(time.perf_counter() - t0)
+            gain = st1.loglik - run["st"].loglik
+            run.update(th=th1, st=st1, X=[e.X for e in res1.estimates])
+            run["history"].append(st1.loglik)
+            run["halvings"].append(h)
+            run["steps"].append(kind)
+            run["seconds"].append(time.perf_counter() - t0)
             if cfg.verbose:
-                print(f"  EM iteration {len(history) - 1:3d} ({kind}): log p(Y) {st.loglik:.10g} (+{gain:.3g}), "
-                      f"{h} halvings, {seconds[-1]:.2f} s")
+                print(f"  EM iteration {len(run['history']) - 1:3d} ({kind}): log p(Y) {st1.loglik:.10g} "
+                      f"(+{gain:.3g}), {h} halvings, {run['seconds'][-1]:.2f} s")
             return gain
 
         n_steps = 0
@@ -536,38 +571,38 @@ def estimate_noise(model: KinematicModel, Ys, priors: Priors, *, per: str = "sen
                 passes = passes + 1 if test else 0
             return passes >= 2
 
+        def finish(converged: bool, stalled: bool = False) -> dict:
+            run["converged"], run["stalled"] = converged, stalled
+            return run
+
         while n_steps < max_iterations:
             # SQUAREM (Varadhan & Roland 2008, scheme S3) in the log-parameters: two EM steps
             # θ1 = M(θ), θ2 = M(θ1), then the extrapolation θ - 2a r + a² v (r = θ1 - θ,
             # v = θ2 - 2θ1 + θ, a = -|r|/|v| <= -1) stabilised by one more EM step; kept only if
             # log p(Y) does not fall below that of θ2, else θ2 stands (plain EM).
             t0 = time.perf_counter()
-            u_prev = _vec(th)
-            step = em_step(th, st, X_cur)
+            u_prev = _vec(run["th"])
+            step = em_step(run["th"], run["st"], run["X"])
             if step is None:
-                stalled = converged = True  # no ascent along the EM direction: a stationary point
-                break
+                return finish(True, True)  # no ascent along the EM direction: a stationary point
             g1 = accept(*step, "em", t0)
             n_steps += 1
             if stop(g1, g_last):
-                converged = True
-                break
+                return finish(True)
             g_last = g1
             if not accelerate or n_steps >= max_iterations:
                 continue
             t0 = time.perf_counter()
-            u1 = _vec(th)
-            step = em_step(th, st, X_cur)
+            u1 = _vec(run["th"])
+            step = em_step(run["th"], run["st"], run["X"])
             if step is None:
-                stalled = converged = True
-                break
+                return finish(True, True)
             g2 = accept(*step, "em", t0)
             n_steps += 1
             if stop(g2, g1):
-                converged = True
-                break
+                return finish(True)
             g_last = g2
-            u2 = _vec(th)
+            u2 = _vec(run["th"])
             r, v = u1 - u_prev, u2 - 2 * u1 + u_prev
             nv_ = float(np.linalg.norm(v))
             if nv_ == 0.0 or n_steps >= max_iterations:
@@ -576,14 +611,54 @@ def estimate_noise(model: KinematicModel, Ys, priors: Priors, *, per: str = "sen
             t0 = time.perf_counter()
             try:
                 cand = _unvec(u_prev - 2 * a * r + a * a * v, lay)
-                res_x, st_x = solve(cand, Y_use, X_cur)
+                res_x, st_x = solve(cand, Y_use, run["X"])
                 step = em_step(cand, st_x, [e.X for e in res_x.estimates])
             except (MocapGraphError, np.linalg.LinAlgError, FloatingPointError, ValueError):
                 step = None  # an extrapolation too far for the smoother: plain EM continues
-            if step is not None and step[1].loglik >= st.loglik:
+            if step is not None and step[1].loglik >= run["st"].loglik:
                 accept(*step, f"squarem a={a:.3g}", t0)
                 n_steps += 1
                 g_last = None  # the next EM step follows a jump: no rate from the pair
+        return finish(False)
+
+    for rnd in range(outlier_rounds):
+        em_masks = masks  # the set this round of EM leaves out
+        Y_use = _mask_outliers(model, Ys, masks)
+        # the first round runs from the given noise and from starts-1 others spread about it
+        # (module docstring, 'Several maxima'); later rounds continue from the best
+        thetas = [th] + (_spread_starts(th, starts - 1, start_spread) if rnd == 0 else [])
+        runs = []
+        for k, th_k in enumerate(thetas):
+            if cfg.verbose and len(thetas) > 1:
+                print(f"  EM start {k + 1}/{len(thetas)}")
+            # another start begins with its own smoother start (its constants and trajectory may
+            # settle in another basin at another noise: module docstring, 'Several maxima')
+            if k == 0:
+                runs.append(run_em(th_k, Y_use, X_cur))
+                continue
+            try:
+                runs.append(run_em(th_k, Y_use, None))
+            except (MocapGraphError, np.linalg.LinAlgError, FloatingPointError) as exc:
+                # a start too far for the smoother (e.g. scales double precision cannot hold)
+                runs.append({"failed": f"{type(exc).__name__}: {str(exc).splitlines()[0][:200]}"})
+        ok = [k for k, r in enumerate(runs) if "failed" not in r]
+        best = max(ok, key=lambda k: runs[k]["st"].loglik)
+        if rnd == 0:
+            start_log = [{"start": k, "failed": r["failed"], "log_likelihood": float("nan"), "kept": False}
+                         if "failed" in r else
+                         {"start": k, "log_likelihood": float(r["st"].loglik), "iterations": len(r["history"]) - 1,
+                          "converged": bool(r["converged"]), "kept": k == best,
+                          "sensor_std": dict(zip(lay.v_names, map(float, np.exp(0.5 * r["th"].uV)))),
+                          "drift_std": dict(zip(lay.r_names, map(float, np.exp(0.5 * r["th"].uR))))}
+                         for k, r in enumerate(runs)]
+        b = runs[best]
+        th, st, X_cur = b["th"], b["st"], b["X"]
+        converged, stalled = b["converged"], b["stalled"]
+        history += b["history"]
+        rounds += [rnd] * len(b["history"])
+        halvings += b["halvings"]
+        steps += b["steps"]
+        seconds += b["seconds"]
         round_log.append({"round": rnd, "log_likelihood": st.loglik, "e_steps": n_estep[0],
                           "sensor_std": dict(zip(lay.v_names, map(float, np.exp(0.5 * th.uV)))),
                           "drift_std": dict(zip(lay.r_names, map(float, np.exp(0.5 * th.uR)))),
@@ -645,6 +720,7 @@ def estimate_noise(model: KinematicModel, Ys, priors: Priors, *, per: str = "sen
             mu = st.z_sum[s] / n
             standardized[snames[s]] = (float(mu), float(np.sqrt(max(st.z_sq[s] / n - mu**2, 0.0))))
     notes += _loose_sensors(model, lay, std_v)
+    notes += _maxima_notes(start_log)
     if not converged:
         notes.append(f"EM did not converge in {max_iterations} iterations (the last EM step, or the rest of "
                      f"the way projected from it, gained more than tol={tol:g} nats per observed row); "
@@ -668,9 +744,23 @@ def estimate_noise(model: KinematicModel, Ys, priors: Priors, *, per: str = "sen
     info = {"round": rounds, "halvings": halvings, "steps": steps, "seconds": seconds, "em_seconds": t_em,
             "e_steps": em_esteps,
             "stalled": stalled, "outliers": masks, "em_outliers": em_masks, "n_observed_rows": n_obs,
-            "rounds": round_log}
+            "rounds": round_log, "starts": start_log}
     return NoiseEstimate(sensor_std, drift_std, sensor_se, drift_se, uncertainty, est_priors, history,
                          final, standardized, converged, notes, info)
+
+
+def _maxima_notes(start_log: list[dict]) -> list[str]:
+    """What the several EM starts say about the maxima of ``log p(Y)``."""
+    if len(start_log) < 2:
+        return []
+    L = np.array([r["log_likelihood"] for r in start_log])
+    best = int(np.nanargmax(L))
+    reached = int(np.sum(L >= L[best] - SAME_MAXIMUM_NATS))
+    out = []
+    if reached == 1 and np.any(L < L[best] - SAME_MAXIMUM_NATS):
+        out.append(f"log p(Y) has several maxima in the noise levels and only 1 of {len(L)} EM starts reached the "
+                   "highest: a higher one may exist (raise starts)")
+    return out
 
 
 def _loose_sensors(model: KinematicModel, lay: _Layout, std_v: np.ndarray) -> list[str]:

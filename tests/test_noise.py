@@ -118,8 +118,9 @@ def test_lag_one_covariances_equal_the_dense_inverse():
 def test_em_on_the_linear_model_never_lowers_the_likelihood():
     m, Y, pr = linear_trial(5, T=60)
     start = Priors(pr.x0, pr.S0, 10.0 * pr.R, 10.0 * pr.V)  # 10x too loose in variance
-    plain = estimate_noise(m, Y, start, config=PLAIN, uncertainty="none", accelerate=False, max_iterations=300)
-    fast = estimate_noise(m, Y, start, config=PLAIN, uncertainty="none", max_iterations=300)
+    plain = estimate_noise(m, Y, start, config=PLAIN, uncertainty="none", accelerate=False, max_iterations=300,
+                           starts=1)
+    fast = estimate_noise(m, Y, start, config=PLAIN, uncertainty="none", max_iterations=300, starts=1)
     for est in (plain, fast):
         assert est.converged
         assert np.all(np.diff(est.log_likelihood) >= 0)
@@ -171,8 +172,9 @@ def test_em_stops_near_the_maximum_when_it_converges_slowly():
     for seed in (0,):
         m, Y, pr = slow_drift_trial(seed, 100)
         start = Priors(pr.x0, pr.S0, 30.0 * pr.R, 10.0 * pr.V)
-        est = estimate_noise(m, Y, start, config=PLAIN, uncertainty="none", accelerate=False, max_iterations=500)
-        top = estimate_noise(m, Y, start, config=PLAIN, uncertainty="none", tol=0.0, max_iterations=500)
+        est = estimate_noise(m, Y, start, config=PLAIN, uncertainty="none", accelerate=False, max_iterations=500,
+                             starts=1)
+        top = estimate_noise(m, Y, start, config=PLAIN, uncertainty="none", tol=0.0, max_iterations=500, starts=1)
         assert est.converged
         eps = 1e-5 * est.info["n_observed_rows"]
         gap = max(top.log_likelihood) - est.log_likelihood[-1]
@@ -248,7 +250,8 @@ def test_arm_likelihood_never_decreases_and_residuals_standardised(arm_runs):
 def test_options_are_checked():
     m, Y, pr = linear_trial(0, T=10)
     for kw in ({"per": "marker"}, {"drift": "segment"}, {"uncertainty": "bootstrap"},
-               {"max_iterations": 0}, {"tol": -1.0}):
+               {"max_iterations": 0}, {"tol": -1.0}, {"starts": 0}, {"starts": 1.5}, {"start_spread": 0.0},
+               {"start_spread": float("nan")}):
         with pytest.raises(OptionError):
             estimate_noise(m, Y, pr, config=PLAIN, **kw)
 
@@ -297,7 +300,7 @@ def test_curvature_standard_errors_match_the_spread_over_seeds():
         sim = simulate_noise_model(m, 120, x_first=np.zeros(m.nX), drift_std=drift, sensor_std=ss, seed=rng)
         start = Priors(np.zeros(m.nX), np.diag(np.where(tv, 100.0, 4.0)), np.diag(np.where(tv, 4.0, 0.0)),
                        np.eye(m.nR))
-        est = estimate_noise(m, sim.Y, start, config=PLAIN)
+        est = estimate_noise(m, sim.Y, start, config=PLAIN, starts=1)  # the curvature, not the starts
         assert est.uncertainty == "curvature"
         for n, s in zip(m.sensor_names(), ss):
             z.append((est.sensor_std[n] - s) / est.sensor_std_se[n])
