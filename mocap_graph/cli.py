@@ -485,6 +485,10 @@ def cmd_fit(args: argparse.Namespace) -> int:
     _check_inputs(args)
     bar = _Progress()
     try:
+        if args.scale is not None and args.estimate_noise:
+            from .errors import OptionError
+
+            raise OptionError("--estimate-noise is not available with --scale (the scaling sets its own priors)")
         if args.scale is not None:
             from .fit import load_model
             from .scaling import export_scaled_osim, fit_scaled, scale_model, setup_groups
@@ -499,7 +503,8 @@ def cmd_fit(args: argparse.Namespace) -> int:
             res = sf.result
         else:
             res = fit(args.model, args.data, static=args.static, mapping=args.map, method=args.method,
-                      up_axis=args.up_axis, estimate=args.estimate, progress=bar)
+                      up_axis=args.up_axis, estimate=args.estimate, progress=bar,
+                      noise="estimate" if args.estimate_noise else "given")
     finally:
         bar.close()
     print(res.summary())
@@ -588,11 +593,14 @@ _FIT_EPILOG = """examples:
       a Vicon C3D (subject prefixes matched, labels without a model marker listed and ignored)
   mocap-graph fit model.osim trial.c3d --map names.csv --up-axis z --estimate none
       lab labels mapped by a CSV 'model_name,data_label', z-up data, the model's constants kept
+  mocap-graph fit model.osim trial.trc --estimate-noise
+      the marker noise and the joints' drift rates estimated from the trial (noise.json)
 
 outputs (in --out): <trial>.mot (coordinates: degrees for rotations, metres for translations),
 <trial>_stderr.sto/.csv (their standard errors), <trial>_markers.trc (model-predicted markers,
 gaps filled), calibration.csv/.json (constants with standard errors, least-identified
-directions), fit.npz (everything); with --plots, PNG figures.
+directions), fit.npz (everything); with --estimate-noise, noise.json (each marker's noise std
+and each coordinate's drift, with standard errors); with --plots, PNG figures.
 exit codes: 0 ok, 2 bad input (one 'error:' line), 1 internal error."""
 
 
@@ -654,6 +662,9 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--out", default="fit_out", metavar="DIR", help="output folder (default %(default)s)")
     f.add_argument("--method", default="smoother", choices=["filter", "smoother", "both"],
                    help="batch smoother (default), Gauss-Newton filter, or both (compared)")
+    f.add_argument("--estimate-noise", action="store_true",
+                   help="estimate the marker noise and the joints' drift rates from the trials (EM on the "
+                        "smoother, docs/noise.md; writes noise.json)")
     f.add_argument("--plots", action="store_true", help="also write PNG figures (extra 'plot')")
     f.add_argument("--scale", nargs="?", const=True, default=None, metavar="SETUP",
                    help="estimate per-body scale factors (an .osim model; optionally OpenSim's Scale setup "

@@ -12,7 +12,10 @@
 4. estimate: the batch smoother over all trials at once (one calibration shared by the static
    and the movement trials, :func:`~mocap_graph.graph.smooth_trials`), or the Gauss-Newton filter
    (trial after trial, the constants' posterior carried over), or both;
-5. return a :class:`FitResult` (``summary()``, ``write(out_dir)``).
+5. with ``noise="estimate"``, the marker noise and the joints' drift rates estimated from the
+   trials by EM on the smoother (:func:`mocap_graph.noise.estimate_noise`, docs/noise.md) and
+   the smoother's answer at that noise;
+6. return a :class:`FitResult` (``summary()``, ``write(out_dir)``).
 
 ``estimate`` — which constants the data may change (what the lower-level ``mode`` argument of
 the estimators, 1 time-varying / 2 constants / 3 both, cannot say on its own):
@@ -46,11 +49,12 @@ from .model import Category, KinematicModel, SensorType
 from .initial_pose import marker_columns
 from .priors import Priors, check_priors, constant_kinds, physical_priors
 
-__all__ = ["ESTIMATE_CHOICES", "METHOD_CHOICES", "FitResult", "LoadedModel", "compare", "fit", "load_model",
+__all__ = ["ESTIMATE_CHOICES", "METHOD_CHOICES", "NOISE_CHOICES", "FitResult", "LoadedModel", "compare", "fit", "load_model",
            "read_segment_file"]
 
 ESTIMATE_CHOICES = ("markers", "all", "none")
 METHOD_CHOICES = ("smoother", "filter", "both")
+NOISE_CHOICES = ("given", "estimate")
 _MM = {"m": 1000.0, "cm": 10.0, "mm": 1.0}
 
 
@@ -244,7 +248,9 @@ class FitResult:
     ``converged``, ``outliers`` (per trial a (T, n_sensors) bool mask), ``weakest`` (the
     least-identified directions of the estimated constants, as ``(ratio, {name: weight})``),
     ``notes`` (every conversion and guess), ``warnings``, ``seconds``, ``smoother`` /
-    ``filter_estimates`` (the raw results of each method run) and ``comparison`` (``method="both"``).
+    ``filter_estimates`` (the raw results of each method run), ``comparison`` (``method="both"``)
+    and ``noise`` (the :class:`~mocap_graph.noise.NoiseEstimate` with ``noise="estimate"``, else
+    None; ``priors`` then hold the estimated noise).
     """
 
     model: LoadedModel
@@ -267,6 +273,7 @@ class FitResult:
     filter_estimates: list | None = None
     comparison: str | None = None
     fitted_model: Any = field(default=None, repr=False)
+    noise: Any = None
 
     @property
     def length_factor_mm(self) -> float:
@@ -376,7 +383,9 @@ class FitResult:
         (their standard errors, same units), ``<stem>_markers.trc`` (model-predicted markers for
         every frame: the gaps filled; in the data's file unit as read, the model's unit).
         Once: ``calibration.csv`` / ``calibration.json`` (every constant with its standard error,
-        whether it was estimated, and the least-identified directions), ``fit.npz`` (states,
+        whether it was estimated, and the least-identified directions), with ``noise="estimate"``
+        ``noise.json`` (each sensor's and each drift entry's std with its standard error, the
+        EM history and its starts), ``fit.npz`` (states,
         standard errors, residuals, predictions, data, constants). Every file is written
         atomically.
         """
@@ -427,8 +436,34 @@ class FitResult:
                        "constants_name": np.array(self.constants, dtype=str),
                        "marker_names": np.array(self.model.marker_names, dtype=str),
                        "state_names": np.array(m.state_names, dtype=str)})
+        if self.noise is not None:
+            paths.append(write_json(out / "noise.json", _noise_json(self)))
         paths.append(write_npz(out / "fit.npz", **arrays))
         return paths
+
+
+def _noise_json(res: FitResult) -> dict:
+    """The estimated noise of ``res.noise`` as JSON: sensors in the model's unit (markers also
+    in mm), drift per frame in each entry's unit (rad for rotations)."""
+    est, m = res.noise, res.fitted_model
+    k = _MM.get(res.model.units, 1.0)
+    kinds = {n: SensorType(m.sensor[m.sensor_segments[i]]).name.lower() for i, n in enumerate(m.sensor_names())}
+    sensors = []
+    for n, v in est.sensor_std.items():
+        row = {"name": n, "kind": kinds.get(n, ""), "std": float(v), "stderr": float(est.sensor_std_se[n])}
+        if kinds.get(n) == "position":
+            row.update(std_mm=float(v) * k, stderr_mm=float(est.sensor_std_se[n]) * k)
+        zm, zs = est.standardized.get(n, (float("nan"), float("nan")))
+        row.update(standardized_mean=float(zm), standardized_std=float(zs))
+        sensors.append(row)
+    unit = {n: ("rad" if m.state_spatial[i] == 2 else res.model.units) for i, n in enumerate(m.state_names)}
+    drift = [{"name": n, "std_per_frame": float(v), "stderr": float(est.drift_std_se[n]), "unit": unit.get(n, "")}
+             for n, v in est.drift_std.items()]
+    starts = [{k_: v_ for k_, v_ in r.items() if k_ in ("start", "log_likelihood", "iterations", "converged", "kept",
+                                                          "failed")} for r in est.info.get("starts", [])]
+    return {"units": res.model.units, "sensors": sensors, "drift": drift, "converged": bool(est.converged),
+            "iterations": est.iterations, "log_likelihood": [float(x) for x in est.log_likelihood],
+            "starts": starts, "warnings": list(est.warnings)}
 
 
 def _write_calibration_csv(path: Path, res: FitResult, unit: list[str]) -> Path:
@@ -556,7 +591,8 @@ def _check_located(model: KinematicModel, Ys: list[np.ndarray], marker_names: Se
 
 def fit(model: Any, trials: Any, *, static: Any = None, mapping: Any = None, method: str = "smoother",
         priors: Priors | None = None, up_axis: str | None = None, estimate: str = "markers",
-        progress: Callable[[str], None] | None = None, config: Any = None, scale: Any = None) -> FitResult:
+        progress: Callable[[str], None] | None = None, config: Any = None, scale: Any = None,
+        noise: str = "given") -> FitResult:
     """Fit ``model`` to the marker ``trials`` (module docstring; docs/fit.md).
 
     ``model``: see :func:`load_model`. ``trials``, ``static``: one or several marker files
@@ -576,7 +612,9 @@ def fit(model: Any, trials: Any, *, static: Any = None, mapping: Any = None, met
     bodies, or an OpenSim Scale setup ``.xml`` (its measurements' groups); the factors and
     markers are estimated (``estimate`` and ``priors`` are replaced by the scaling's), the
     factors are the constants ``scale.<group>.length.x``; :func:`mocap_graph.scaling.fit_scaled`
-    gives them by group.
+    gives them by group. ``noise``: ``"given"`` (the priors' ``V`` and ``R``) or ``"estimate"``
+    (from the trials, by EM on the smoother, starting at the priors' noise: per marker and per
+    time-varying entry, :func:`~mocap_graph.noise.estimate_noise`; needs the smoother).
 
     Raises :class:`~mocap_graph.errors.OptionError` for options and irreconcilable units or
     names, :class:`~mocap_graph.errors.DataShapeError` when a moving segment has no marker in
@@ -592,6 +630,12 @@ def fit(model: Any, trials: Any, *, static: Any = None, mapping: Any = None, met
         raise OptionError(f"method must be one of {', '.join(METHOD_CHOICES)}, got {method!r}")
     if estimate not in ESTIMATE_CHOICES:
         raise OptionError(f"estimate must be one of {', '.join(ESTIMATE_CHOICES)}, got {estimate!r}")
+    if noise not in NOISE_CHOICES:
+        raise OptionError(f"noise must be one of {', '.join(NOISE_CHOICES)}, got {noise!r}")
+    if noise == "estimate" and method == "filter":
+        raise OptionError("noise='estimate' needs the smoother: method 'smoother' or 'both', got 'filter'")
+    if noise == "estimate" and scale is not None:
+        raise OptionError("noise='estimate' is not available with scale= (the scaling sets its own priors)")
     if up_axis is not None:
         from .mapping import axis_vector
 
@@ -727,9 +771,7 @@ def fit(model: Any, trials: Any, *, static: Any = None, mapping: Any = None, met
     filt = None
     iterations = 0
     converged = True
-    if method in ("filter", "both"):
-        say("Gauss-Newton filter, trial after trial ...")
-        filt = _filter_trials(mk, Ys, pr, mode, initial_state, wlist)
+    noise_est = None
     if method in ("smoother", "both"):
         # the smoother's start: the Gauss-Newton filter on each trial from its own initial pose
         # with the constants held at the model's values (mode 1). A filter that also
@@ -750,12 +792,18 @@ def fit(model: Any, trials: Any, *, static: Any = None, mapping: Any = None, met
             sm = solve_problem(problem, cfg, [np.ascontiguousarray(e.X) for e in start],
                                w_init=problem.x0[problem.w_idx])
         wlist += list(sm.warnings) + [str(w.message) for w in caught if str(w.message) not in sm.warnings]
+        if noise == "estimate":
+            noise_est = _estimate_noise(mk, Ys, pr, mode, cfg, sm, say, wlist, notes, lm)
+            sm, pr = noise_est.result, noise_est.priors
         iterations, converged = sm.iterations, bool(sm.converged)
         ests = list(sm.estimates)
         W = np.asarray(sm.W, float)
         Wcov = np.asarray(sm.W_covariance, float)
         outliers = [np.asarray(o, bool) for o in sm.outliers] or [np.zeros((Y.shape[0], mk.n_sensors), bool) for Y in Ys]
-    else:
+    if method in ("filter", "both"):
+        say("Gauss-Newton filter, trial after trial ...")
+        filt = _filter_trials(mk, Ys, pr, mode, initial_state, wlist)
+    if sm is None:
         assert filt is not None
         ests = filt
         last = filt[-1]
@@ -781,7 +829,27 @@ def fit(model: Any, trials: Any, *, static: Any = None, mapping: Any = None, met
                      W_stderr=W_std, estimated=estimated, priors=pr, iterations=iterations,
                      converged=converged, outliers=outliers, weakest=weakest, notes=tuple(dict.fromkeys(notes)),
                      warnings=tuple(dict.fromkeys(wlist)), seconds=_time.perf_counter() - t_start, smoother=sm,
-                     filter_estimates=filt, comparison=comparison, fitted_model=mk)
+                     filter_estimates=filt, comparison=comparison, fitted_model=mk, noise=noise_est)
+
+
+def _estimate_noise(mk: KinematicModel, Ys: list[np.ndarray], pr: Priors, mode: int, cfg: Any, sm: Any,
+                    say: Callable[[str], None], wlist: list[str], notes: list[str], lm: LoadedModel) -> Any:
+    """EM on the smoother from the priors' noise; the smoother's answer ``sm`` at that noise
+    (from the fit's own start) stands in for EM's first solve when the priors are diagonal."""
+    from .noise import estimate_noise
+
+    diagonal = all(np.count_nonzero(M - np.diag(np.diag(M))) == 0 for M in (pr.R, pr.V))
+    say("noise levels by EM on the smoother (docs/noise.md) ...")
+    est = estimate_noise(mk, Ys, pr, mode=mode, config=replace(cfg, warn=False), initial=sm if diagonal else None)
+    wlist += list(est.warnings)
+    k = _MM.get(lm.units, 1.0)
+    pos = [mk.sensor_names()[i] for i in range(mk.n_sensors) if mk.sensor[mk.sensor_segments[i]] == SensorType.POSITION]
+    v = np.array([est.sensor_std[n] for n in pos if n in est.sensor_std]) * k
+    if v.size:
+        notes.append(f"noise estimated by EM ({est.iterations} iterations, {'converged' if est.converged else 'NOT converged'}): "
+                     f"marker noise std median {np.median(v):.2f} mm, range {v.min():.2f}-{v.max():.2f} mm "
+                     "(noise.json)")
+    return est
 
 
 def _filter_trials(model: KinematicModel, Ys: list[np.ndarray], pr: Priors, mode: int, initial_state,

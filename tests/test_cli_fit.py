@@ -257,3 +257,35 @@ def test_fit_export_osim_writes_a_model_opensim_loads_with_our_markers(data_dir,
     ours = [cal[f"{name}.offset.{a}"]["value"] for a in "xyz"]
     assert np.allclose([loc.get(0), loc.get(1), loc.get(2)], ours, atol=1e-9)
     assert state is not None
+
+
+def test_fit_estimate_noise_flag_is_passed_to_fit_and_noise_json_written(monkeypatch, tmp_path, capsys):
+    """``fit --estimate-noise`` is ``fit(..., noise="estimate")`` (the CLI a thin shell; the
+    model here is a Python one, so fit is wrapped to use it), and its noise.json is written."""
+    import mocap_graph.fit as fit_module
+    from mocap_graph.io.writers import write_trc
+    from mocap_graph.priors import physical_priors
+    from test_fit import _pelvis_knee
+
+    m, x0, _, data = _pelvis_knee(150, noise_m=0.002, seed=2)
+    real, seen = fit_module.fit, []
+
+    def wrapped(model, trials, **kw):
+        seen.append(kw["noise"])
+        return real(m, data, priors=physical_priors(m, 0.01, x0=x0), estimate="none", noise=kw["noise"])
+
+    monkeypatch.setattr(fit_module, "fit", wrapped)
+    trc = tmp_path / "walk.trc"
+    write_trc(trc, data)
+    model_file = tmp_path / "model.toml"
+    model_file.write_text("# stands in: fit is wrapped\n")
+    for flag, expect in (([], "given"), (["--estimate-noise"], "estimate")):
+        out = tmp_path / f"out_{expect}"
+        assert main(["fit", str(model_file), str(trc), "--out", str(out), *flag]) == 0
+        assert seen[-1] == expect
+        assert (out / "noise.json").exists() == (expect == "estimate")
+    assert "noise estimated by EM" in capsys.readouterr().out
+    osim = tmp_path / "model.osim"  # --scale's own check wants an .osim; refused before it is read
+    osim.write_text("<OpenSimDocument/>\n")
+    assert main(["fit", str(osim), str(trc), "--estimate-noise", "--scale", "--out", str(tmp_path / "x")]) == 2
+    assert "--estimate-noise is not available with --scale" in capsys.readouterr().err

@@ -238,13 +238,13 @@ def test_write_outputs_read_back_by_us_and_by_opensim(default_fit, tmp_path):
 
 
 # ------------------------------------------------------------------------------ a model built in Python
-def test_fit_a_kinematic_model_with_an_orientation_sensor(tmp_path):
-    """A model that is not an .osim: markers interleaved with an orientation sensor (no data in a
-    marker file: missing), known constants from the priors' x0, the hinge recovered, the .mot in
-    state names and degrees."""
+def _pelvis_knee(T: int, noise_m: float = 0.0, seed: int = 0):
+    """A model that is not an .osim: a free pelvis, a knee hinge, five markers interleaved with
+    an orientation sensor; its true states (T frames at 100 Hz: the pelvis drifting, the knee
+    swinging) and the markers as MarkerData in metres (in an order other than the model's),
+    with ``noise_m`` Gaussian noise."""
     from mocap_graph.kinematics import forward_kinematics
     from mocap_graph.model import KinematicModel, Segment
-    from mocap_graph.priors import physical_priors
 
     segs = [Segment("ground", None, "root"),
             Segment("pelvis.t", "ground", "translation", category="time-varying"),
@@ -263,7 +263,6 @@ def test_fit_a_kinematic_model_with_an_orientation_sensor(tmp_path):
     for name, v in offsets.items():
         k = m.segment_index(name)
         x0[m.x_start[k]:m.x_start[k] + 3] = v
-    T = 40
     t = np.arange(T) / 100.0
     X = np.tile(x0, (T, 1))
     X[:, m.state_index("pelvis.t.offset.x")] = 0.5 + 0.3 * t
@@ -271,8 +270,19 @@ def test_fit_a_kinematic_model_with_an_orientation_sensor(tmp_path):
     X[:, m.state_index("knee.angle")] = 0.6 * np.sin(2 * np.pi * t)
     k_m = [m.segment_index(n) for n in ("m1", "m2", "m3", "m4", "m5")]
     P = forward_kinematics(m, X).p_world_segment[:, k_m]
+    P = P + noise_m * np.random.default_rng(seed).standard_normal(P.shape)
     data = MarkerData(("m5", "m1", "m2", "m3", "m4"), np.concatenate([P[:, 4:5], P[:, :4]], axis=1).reshape(T, -1),
                       100.0, "m", t)
+    return m, x0, X, data
+
+
+def test_fit_a_kinematic_model_with_an_orientation_sensor(tmp_path):
+    """A model that is not an .osim: markers interleaved with an orientation sensor (no data in a
+    marker file: missing), known constants from the priors' x0, the hinge recovered, the .mot in
+    state names and degrees."""
+    from mocap_graph.priors import physical_priors
+
+    m, x0, X, data = _pelvis_knee(40)
     pr = physical_priors(m, 0.01, x0=x0)
     r = fit(m, data, priors=pr, estimate="none")
     assert any("non-marker sensors" in n for n in r.notes)
@@ -286,6 +296,40 @@ def test_fit_a_kinematic_model_with_an_orientation_sensor(tmp_path):
     mot = read_mot(tmp_path / "trial1.mot")
     np.testing.assert_allclose(mot.column("knee.angle"), np.degrees(est["knee.angle"]), atol=1e-9)
     assert "pelvis.t.offset.x" in mot.names and len(paths) >= 7
+    assert r.noise is None and not (tmp_path / "noise.json").exists()
+
+
+def test_fit_estimates_the_noise_from_the_trial(tmp_path):
+    """``noise="estimate"``: markers with 2 mm noise under the default 10 mm noise model; EM
+    finds each marker's noise within 15% (300 frames x 3 axes per marker), the priors returned
+    hold it, the summary names it, noise.json has it in mm, and the filter of method='both' runs
+    at the estimated noise."""
+    from mocap_graph.priors import physical_priors
+
+    m, x0, X, data = _pelvis_knee(300, noise_m=0.002, seed=1)
+    pr = physical_priors(m, 0.01, x0=x0)
+    r = fit(m, data, priors=pr, estimate="none", noise="estimate", method="both")
+    assert r.noise is not None
+    for n in ("m1", "m2", "m3", "m4", "m5"):
+        assert r.noise.sensor_std[n] == pytest.approx(0.002, rel=0.15), (n, r.noise.sensor_std[n])
+    rows = m.sensor_r_rows(m.sensor_names().index("m4"))
+    assert np.sqrt(r.priors.V[rows.start, rows.start]) == pytest.approx(r.noise.sensor_std["m4"], rel=1e-12)
+    assert r.smoother is r.noise.result
+    assert any("noise estimated by EM" in n for n in r.notes) and "noise estimated by EM" in r.summary()
+    # the filter of 'both' ran at the estimated noise, not at the given one
+    given = fit(m, data, priors=pr, estimate="none", method="filter")
+    assert np.max(np.abs(r.filter_estimates[0].X - given.filter_estimates[0].X)) > 1e-6
+    assert np.max(np.abs(r.filter_estimates[0].Err - given.filter_estimates[0].Err)) > 1e-6
+    r.write(tmp_path)
+    doc = json.loads((tmp_path / "noise.json").read_text())
+    m4 = next(s for s in doc["sensors"] if s["name"] == "m4")
+    assert m4["kind"] == "position" and m4["std_mm"] == pytest.approx(1000 * r.noise.sensor_std["m4"], rel=1e-9)
+    assert {d["name"] for d in doc["drift"]} >= {"knee.angle"}
+    assert np.all(np.diff(doc["log_likelihood"]) >= 0)
+    with pytest.raises(OptionError, match="needs the smoother"):
+        fit(m, data, priors=pr, estimate="none", noise="estimate", method="filter")
+    with pytest.raises(OptionError, match="noise must be one of"):
+        fit(m, data, priors=pr, noise="guess")
 
 
 def test_load_model_reads_the_shipped_model_files():

@@ -38,6 +38,9 @@ def test_several_starts_find_the_higher_maximum_of_the_likelihood():
     assert many.log_likelihood[-1] == pytest.approx(np.nanmax(L), rel=1e-12)
     assert many.log_likelihood[-1] > one.log_likelihood[-1] + 50
     assert np.all(np.diff(many.log_likelihood) >= 0)
+    text = many.summary()
+    assert f"reached from {DEFAULT_STARTS} starts" in text and text.count("(kept)") == 1
+    assert "starts" not in one.summary()
     p = many.result.problem.p_idx
     r_one = np.array([one.drift_std[m.state_names[i]] for i in p]) / drift[p]
     r_many = np.array([many.drift_std[m.state_names[i]] for i in p]) / drift[p]
