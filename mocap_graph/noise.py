@@ -117,6 +117,9 @@ DEFAULT_STARTS = 4
 SAME_MAXIMUM_NATS = 1.0
 #: A sensor is flagged when its estimated std exceeds this multiple of the median of its kind.
 LOOSE_SENSOR_FACTOR = 5.0
+#: A sensor whose estimated std is under 1/TIGHT_SENSOR_FACTOR of the median of its kind is
+#: fitted almost exactly by the model (warning: its estimate is not a noise level).
+TIGHT_SENSOR_FACTOR = 20.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -724,7 +727,7 @@ def estimate_noise(model: KinematicModel, Ys, priors: Priors, *, per: str = "sen
         if n:
             mu = st.z_sum[s] / n
             standardized[snames[s]] = (float(mu), float(np.sqrt(max(st.z_sq[s] / n - mu**2, 0.0))))
-    notes += _loose_sensors(model, lay, std_v)
+    notes += _odd_sensors(model, lay, std_v)
     notes += _maxima_notes(start_log)
     if not converged:
         notes.append(f"EM did not converge in {max_iterations} iterations (the last EM step, or the rest of "
@@ -768,8 +771,9 @@ def _maxima_notes(start_log: list[dict]) -> list[str]:
     return out
 
 
-def _loose_sensors(model: KinematicModel, lay: _Layout, std_v: np.ndarray) -> list[str]:
-    """A warning per sensor (group) whose std is over LOOSE_SENSOR_FACTOR x the median of its kind."""
+def _odd_sensors(model: KinematicModel, lay: _Layout, std_v: np.ndarray) -> list[str]:
+    """A warning per sensor (group) whose std is over LOOSE_SENSOR_FACTOR x the median of its
+    kind, and one naming those under 1/TIGHT_SENSOR_FACTOR of it."""
     kind = np.array([model.sensor[model.sensor_segments[model.residual_sensor[g[0]]]] for g in lay.v_rows])
     out = []
     for k in np.unique(kind):
@@ -782,6 +786,14 @@ def _loose_sensors(model: KinematicModel, lay: _Layout, std_v: np.ndarray) -> li
                 out.append(f"sensor {lay.v_names[j]!r}: estimated noise std {std_v[j]:.3g} is "
                            f"{std_v[j] / med:.1f}x the median of the {SensorType(k).name.lower()} sensors "
                            f"({med:.3g}): a loose marker or a bad camera?")
+        tight = [j for j in sel if std_v[j] < med / TIGHT_SENSOR_FACTOR]
+        if tight:
+            names = ", ".join(f"{lay.v_names[j]} ({std_v[j]:.2g})" for j in tight)
+            out.append(f"{len(tight)} {SensorType(k).name.lower()} sensor(s) with an estimated noise std under "
+                       f"1/{TIGHT_SENSOR_FACTOR:g} of the median of their kind ({med:.3g}): {names}. The model "
+                       "fits them almost exactly (a marker seen only in a static trial, or one whose offset or "
+                       "a joint of its own absorbs its samples), so these are not noise levels of the sensor; "
+                       "the smoother trusts them almost absolutely")
     return out
 
 

@@ -211,7 +211,9 @@ def arm_runs():
         m, sim, drift, ss, pr = arm_family(seed, 300)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", MocapGraphWarning)
-            est = estimate_noise(m, sim.Y, pr, uncertainty="none", tol=1e-4)
+            # one start: these seeds end at the maximum near the truth from the given noise (the
+            # other starts, and a seed where they matter, are tests/test_noise_starts.py)
+            est = estimate_noise(m, sim.Y, pr, uncertainty="none", tol=1e-4, starts=1)
         out.append((m, sim, drift, ss, pr, est))
     return out
 
@@ -280,7 +282,7 @@ def test_coverage_of_time_varying_entries_with_estimated_noise():
         S0 = np.diag(np.where(tv, 100.0, 4.0))
         x0 = x_first + np.where(tv, 0.0, 2.0 * rng.standard_normal(m.nX))
         start = Priors(x0, S0, np.diag(np.where(tv, 1.0, 0.0)), np.eye(m.nR))
-        est = estimate_noise(m, sim.Y, start, config=PLAIN, uncertainty="none")
+        est = estimate_noise(m, sim.Y, start, config=PLAIN, uncertainty="none", starts=1)  # the intervals, not the starts
         e = est.result.estimate
         p = est.result.problem.p_idx
         hits.append(np.abs(e.X[:, p] - sim.X_true[:, p]) < 1.959964 * e.Err[:, p])
@@ -364,6 +366,22 @@ def test_a_loose_sensor_is_named_in_a_warning():
         est = estimate_noise(m, sim.Y, start, config=SmootherConfig(outliers=None), uncertainty="none")
     assert any("'m3'" in w for w in est.warnings)
     assert not any("'m1'" in w or "'m2'" in w for w in est.warnings)
+
+
+def test_a_sensor_fitted_almost_exactly_is_named_in_a_warning():
+    """The rule on its own (on the gait tutorial's static + walk trials EM drove markers the model
+    fits almost exactly to 0.01-0.1 mm against a 2.6 mm median): one warning names every sensor
+    under 1/20 of its kind's median, and only those."""
+    from mocap_graph.noise import _Layout, _odd_sensors
+
+    m, _, pr = linear_trial(0, T=10)
+    lay = _Layout(m, pr, np.flatnonzero(m.state_type == 1), "sensor", "entry")
+    assert list(lay.v_names) == list(m.sensor_names())
+    out = _odd_sensors(m, lay, np.array([0.5, 0.6, 0.01]))
+    assert len(out) == 1 and "almost exactly" in out[0]
+    assert "m3 (" in out[0] and "m1 (" not in out[0] and "m2 (" not in out[0]
+    assert _odd_sensors(m, lay, np.array([0.5, 0.6, 0.4])) == []
+    assert _odd_sensors(m, lay, np.array([0.5, 0.6, 0.5 / 19])) == []  # the factor is 20
 
 
 def test_several_trials_share_the_noise():
@@ -451,7 +469,7 @@ def test_gait2354_noise_recovered(data_dir):
     v_ratio, r_ratio = [], []
     for seed in range(2):
         m, sim, drift, ss, pr = bn.synthetic("gait_calibrated", 100, seed, imp=imp)
-        est = _quiet(estimate_noise, m, sim.Y, pr, uncertainty="none")
+        est = _quiet(estimate_noise, m, sim.Y, pr, uncertainty="none", starts=1)  # the recovery, not the starts
         assert est.converged
         assert np.all(np.diff(est.log_likelihood) >= 0)
         p = est.result.problem.p_idx
