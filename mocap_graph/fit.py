@@ -459,8 +459,8 @@ def _noise_json(res: FitResult) -> dict:
     unit = {n: ("rad" if m.state_spatial[i] == 2 else res.model.units) for i, n in enumerate(m.state_names)}
     drift = [{"name": n, "std_per_frame": float(v), "stderr": float(est.drift_std_se[n]), "unit": unit.get(n, "")}
              for n, v in est.drift_std.items()]
-    starts = [{k_: v_ for k_, v_ in r.items() if k_ in ("start", "log_likelihood", "iterations", "converged", "kept",
-                                                          "failed")} for r in est.info.get("starts", [])]
+    starts = [{k_: v_ for k_, v_ in r.items() if k_ in ("start", "log_likelihood", "iterations", "converged", "stalled",
+                                                          "kept", "failed")} for r in est.info.get("starts", [])]
     return {"units": res.model.units, "sensors": sensors, "drift": drift, "converged": bool(est.converged),
             "iterations": est.iterations, "log_likelihood": [float(x) for x in est.log_likelihood],
             "starts": starts, "warnings": list(est.warnings)}

@@ -68,7 +68,8 @@ true noise, and the intervals cover 0.1-0.3 instead of 0.9 (docs/noise.md, 'Seve
 So EM runs from the given noise and from ``starts - 1`` others, every std times ``10^u`` with
 ``u`` from a scrambled Sobol sequence on ``[-start_spread, start_spread]`` (a factor of 10 either
 way by default), all on the data and outlier set of the given start, and keeps the highest
-``log p(Y)``. ``info["starts"]`` lists each start's maximum, iterations and estimate; a warning
+``log p(Y)``. ``info["starts"]`` lists each start's maximum, iterations, whether EM stopped because no step
+along its direction raised ``log p(Y)`` (``stalled``) and its estimate; a warning
 says when only one start reached the highest of several maxima. Cost: ``starts`` times one EM
 run (the later outlier rounds and the curvature only once).
 
@@ -655,7 +656,7 @@ def estimate_noise(model: KinematicModel, Ys, priors: Priors, *, per: str = "sen
             start_log = [{"start": k, "failed": r["failed"], "log_likelihood": float("nan"), "kept": False}
                          if "failed" in r else
                          {"start": k, "log_likelihood": float(r["st"].loglik), "iterations": len(r["history"]) - 1,
-                          "converged": bool(r["converged"]), "kept": k == best,
+                          "converged": bool(r["converged"]), "stalled": bool(r["stalled"]), "kept": k == best,
                           "sensor_std": dict(zip(lay.v_names, map(float, np.exp(0.5 * r["th"].uV)))),
                           "drift_std": dict(zip(lay.r_names, map(float, np.exp(0.5 * r["th"].uR))))}
                          for k, r in enumerate(runs)]

@@ -30,6 +30,8 @@ def test_several_starts_find_the_higher_maximum_of_the_likelihood():
     many = _quiet(estimate_noise, m, sim.Y, pr, uncertainty="none", tol=1e-4)
     log = many.info["starts"]
     assert len(log) == DEFAULT_STARTS
+    assert all(isinstance(r["stalled"], bool) for r in log)
+    assert all(r["converged"] for r in log if r["stalled"])  # a stall ends EM: reported as converged too
     # start 1 is the given noise: the single-start run, step for step
     assert log[0]["log_likelihood"] == pytest.approx(one.log_likelihood[-1], rel=1e-12)
     # the kept start is the highest maximum, and the estimate returned is its
