@@ -49,8 +49,8 @@ from .model import Category, KinematicModel, SensorType
 from .initial_pose import marker_columns
 from .priors import Priors, check_priors, constant_kinds, physical_priors
 
-__all__ = ["ESTIMATE_CHOICES", "METHOD_CHOICES", "NOISE_CHOICES", "FitResult", "LoadedModel", "compare", "fit", "load_model",
-           "read_segment_file"]
+__all__ = ["ESTIMATE_CHOICES", "METHOD_CHOICES", "NOISE_CHOICES", "FitResult", "LoadedModel", "compare", "fit",
+           "load_model", "read_segment_file"]
 
 ESTIMATE_CHOICES = ("markers", "all", "none")
 METHOD_CHOICES = ("smoother", "filter", "both")
@@ -836,6 +836,7 @@ def _estimate_noise(mk: KinematicModel, Ys: list[np.ndarray], pr: Priors, mode: 
                     say: Callable[[str], None], wlist: list[str], notes: list[str], lm: LoadedModel) -> Any:
     """EM on the smoother from the priors' noise; the smoother's answer ``sm`` at that noise
     (from the fit's own start) stands in for EM's first solve when the priors are diagonal."""
+    from .initial_pose import _position_sensors
     from .noise import estimate_noise
 
     diagonal = all(np.count_nonzero(M - np.diag(np.diag(M))) == 0 for M in (pr.R, pr.V))
@@ -843,10 +844,11 @@ def _estimate_noise(mk: KinematicModel, Ys: list[np.ndarray], pr: Priors, mode: 
     est = estimate_noise(mk, Ys, pr, mode=mode, config=replace(cfg, warn=False), initial=sm if diagonal else None)
     wlist += list(est.warnings)
     k = _MM.get(lm.units, 1.0)
-    pos = [mk.sensor_names()[i] for i in range(mk.n_sensors) if mk.sensor[mk.sensor_segments[i]] == SensorType.POSITION]
-    v = np.array([est.sensor_std[n] for n in pos if n in est.sensor_std]) * k
+    names = mk.sensor_names()
+    v = np.array([est.sensor_std[names[i]] for i in _position_sensors(mk) if names[i] in est.sensor_std]) * k
     if v.size:
-        notes.append(f"noise estimated by EM ({est.iterations} iterations, {'converged' if est.converged else 'NOT converged'}): "
+        state = "converged" if est.converged else "NOT converged"
+        notes.append(f"noise estimated by EM ({est.iterations} iterations, {state}): "
                      f"marker noise std median {np.median(v):.2f} mm, range {v.min():.2f}-{v.max():.2f} mm "
                      "(noise.json)")
     return est

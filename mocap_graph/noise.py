@@ -165,8 +165,8 @@ class NoiseEstimate:
                  f"{self.log_likelihood[0]:.6g} -> {self.log_likelihood[-1]:.6g}"]
         starts = self.info.get("starts", [])
         if len(starts) > 1:
-            ends = ", ".join("failed" if "failed" in r else f"{r['log_likelihood']:.6g}" + (" (kept)" if r["kept"] else "")
-                             for r in starts)
+            ends = ", ".join("failed" if "failed" in r else
+                             f"{r['log_likelihood']:.6g}" + (" (kept)" if r["kept"] else "") for r in starts)
             lines.append(f"  log p(Y) reached from {len(starts)} starts: {ends}")
         lines.append(f"  {'sensor':<28} {'std':>10} {'± se':>9} {'z mean':>7} {'z std':>6}")
         for n, v in self.sensor_std.items():
