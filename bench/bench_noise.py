@@ -181,10 +181,33 @@ def _gait_family(rng: np.random.Generator, imp=None, known_constants: bool = Fal
     return m, drift, x_first, physical_priors(m, 0.01, x0=x0)
 
 
+FAMILIES = ("arm", "hand", "hand_calibrated", "gait", "gait_calibrated")
+
+#: five-finger family: per-frame drift std (dt 0.01 s), the hand base 0.5 mm and 0.005 rad; the
+#: joints 10x apart: 0.002 rad on each finger's abduction and first flexion hinge (they move all
+#: three of its markers), 0.02 rad on the others. (The first design put the slow drift on the
+#: distal hinges: 0.026 mm per frame at a tip marker against 0.5-5 mm noise, not identified by
+#: the data — docs/noise.md, 'Five-finger hand'.)
+HAND_SLOW, HAND_FAST = 0.002, 0.02
+
+
+def hand_drift(m) -> np.ndarray:
+    """(nX,) per-frame drift std of the five-finger family (:data:`HAND_SLOW`, :data:`HAND_FAST`)."""
+    drift = np.zeros(m.nX)
+    for i, n in enumerate(m.state_names):
+        if m.state_type[i] != 1:
+            continue
+        first_flexion = n.startswith("thumb_cmc.flexion") or (n.endswith("_mcp.flexion.angle")
+                                                              and not n.startswith("thumb"))
+        drift[i] = (0.5 if n.startswith("hand_position") else 0.005 if n.startswith("hand.")
+                    else HAND_SLOW if (".abduction" in n or first_flexion) else HAND_FAST)
+    return drift
+
+
 def synthetic(model_name: str, frames: int, seed: int = 0, imp=None, noise_scale: float = 1.0):
     """(model, simulation, drift std (nX,), sensor std (n_sensors,), starting priors) of a
-    family: "arm", "hand" (five-finger), "gait" (gait2354, constants estimated) or
-    "gait_calibrated" (constants known); ``imp``: the imported gait model, to reuse;
+    family: "arm", "hand" (five-finger, constants estimated), "hand_calibrated" (constants known),
+    "gait" (gait2354, constants estimated) or "gait_calibrated" (constants known); ``imp``: the imported gait model, to reuse;
     ``noise_scale``: every sensor's noise std times this (the same draws otherwise)."""
     rng = np.random.default_rng(seed)
     if model_name == "arm":
@@ -202,20 +225,19 @@ def synthetic(model_name: str, frames: int, seed: int = 0, imp=None, noise_scale
     elif model_name in ("gait", "gait_calibrated"):
         m, drift, x_first, pr = _gait_family(rng, imp, known_constants=model_name == "gait_calibrated")
         ss = np.exp(rng.uniform(np.log(0.5e-3), np.log(5e-3), m.n_sensors))  # 0.5-5 mm, in m
-    else:
+    else:  # "hand" or "hand_calibrated"
         hand = mg.five_finger_hand()
         m = hand.model
-        drift = np.zeros(m.nX)
-        for i, n in enumerate(m.state_names):
-            if m.state_type[i] != 1:
-                continue
-            drift[i] = (0.5 if n.startswith("hand_position") else 0.005 if n.startswith("hand.")
-                        else 0.002 if (".abduction" in n or "dip" in n or "_ip" in n) else 0.02)
+        drift = hand_drift(m)
         ss = np.exp(rng.uniform(np.log(0.5), np.log(5.0), m.n_sensors))
         x_first = hand.x_base
-        x0 = np.zeros(m.nX)
         c = m.constant_indices
-        x0[c] = hand.x_base[c] + np.where(m.state_spatial[c] == 2, np.deg2rad(3.0), 3.0) * rng.standard_normal(c.size)
+        x0 = np.zeros(m.nX)
+        x0[c] = hand.x_base[c]
+        if model_name == "hand_calibrated":
+            m = m.with_known([int(i) for i in np.flatnonzero(m.known)] + [int(i) for i in c])
+        else:
+            x0[c] += np.where(m.state_spatial[c] == 2, np.deg2rad(3.0), 3.0) * rng.standard_normal(c.size)
         pr = hand.priors(1.0, x0=x0)
     ss = ss * noise_scale
     sim = simulate_noise_model(m, frames, x_first=x_first, drift_std=drift, sensor_std=ss, seed=rng)
@@ -293,7 +315,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--hand-frames", type=int, default=1000)
     ap.add_argument("--synthetic-frames", type=int, default=10000)
-    ap.add_argument("--synthetic-model", choices=("arm", "hand", "gait", "gait_calibrated"), default="arm")
+    ap.add_argument("--synthetic-model", choices=FAMILIES, default="arm")
     ap.add_argument("--synthetic-max-iterations", type=int, default=100,
                     help="EM iterations at most on the synthetic trial (a few suffice for the time per iteration)")
     ap.add_argument("--skip-hand", action="store_true")
@@ -306,7 +328,7 @@ def main(argv=None) -> int:
     ap.add_argument("--hand-grid", action="store_true", help="also the hand-tuned grid of ratio x datV")
     ap.add_argument("--hand-grid-only", action="store_true", help="only the hand-tuned grid (no EM)")
     ap.add_argument("--study", type=int, default=0, help="seeds of the recovery study (0: none)")
-    ap.add_argument("--study-model", choices=("arm", "hand", "gait", "gait_calibrated"), default="arm")
+    ap.add_argument("--study-model", choices=FAMILIES, default="arm")
     ap.add_argument("--study-frames", type=int, default=1000)
     ap.add_argument("--study-noise-scale", type=float, default=1.0,
                     help="every sensor's noise std times this (the rest of the family unchanged)")

@@ -483,3 +483,28 @@ def test_gait2354_noise_recovered(data_dir):
     fast = ~slow  # pelvis (2 mm, 0.005 rad), hips, knees (0.02 rad), ankles (0.01 rad)
     assert fast.sum() == 16 and np.all(drift[p][slow] == 0.002)
     assert np.all(np.abs(r_med[fast] - 1) < 0.25), r_med
+
+
+def test_five_finger_hand_noise_recovered_with_a_calibrated_model():
+    """The five-finger hand with its 82 constants known (a calibrated model; bench/bench_noise.py
+    family ``hand_calibrated``): 21 markers with noise 0.5-5 mm, drift 0.002 rad per frame on the
+    abduction and first flexion hinges and 0.02 on the others, 300 frames, EM from the hand's
+    compressed priors with ratio 1 (markers 1 mm, angles free to jump). One seed (cost, about
+    40 s): every marker within 10% of its true std, log p(Y) never falls, and the 95% intervals
+    of the 26 time-varying entries cover the truth 0.90-0.98 of the time (the 20-seed study,
+    docs/noise.md, holds the acceptance band 0.93-0.97 on the mean and the drift's median)."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "bench"))
+    import bench_noise as bn
+
+    m, sim, drift, ss, pr = bn.synthetic("hand_calibrated", 300, 0)
+    assert m.nX - int(m.known.sum()) == 26 and np.all(drift[m.state_type == 1] > 0)
+    est = _quiet(estimate_noise, m, sim.Y, pr, uncertainty="none", starts=1)  # the recovery, not the starts
+    assert est.converged
+    assert np.all(np.diff(est.log_likelihood) >= 0)
+    v_ratio = np.array([est.sensor_std[n] for n in m.sensor_names()]) / ss
+    assert np.all(np.abs(v_ratio - 1) < 0.10), v_ratio
+    cover = float(np.mean(np.abs(bn.coverage_z(est.result, sim.X_true)) < 1.959964))
+    assert 0.90 <= cover <= 0.98, cover
