@@ -277,7 +277,7 @@ def bench_synthetic(model_name: str, frames: int, max_iterations: int = 100) -> 
 
 
 def study(model_name: str, frames: int, n_seeds: int, noise_scale: float = 1.0, constants: str = "map",
-          starts: int | None = None) -> dict:
+          starts: int | None = None, uncertainty: str = "none") -> dict:
     from mocap_graph.graph.smoother import SmootherConfig
 
     per_seed = []
@@ -285,26 +285,32 @@ def study(model_name: str, frames: int, n_seeds: int, noise_scale: float = 1.0, 
         m, sim, drift, ss, pr = synthetic(model_name, frames, seed, noise_scale=noise_scale)
         t = time.perf_counter()
         kw = {} if starts is None else {"starts": starts}
-        est = estimate_noise(m, sim.Y, pr, uncertainty="none", config=SmootherConfig(constants=constants), **kw)
+        est = estimate_noise(m, sim.Y, pr, uncertainty=uncertainty, config=SmootherConfig(constants=constants), **kw)
         kept = next(r["start"] for r in est.info["starts"] if r["kept"]) if est.info["starts"] else 0
         p = est.result.problem.p_idx
         z = coverage_z(est.result, sim.X_true)
+        plugin = est.result.info.get("plugin_stderr")  # with uncertainty="curvature": before the noise term
+        z_plugin = z if plugin is None else z * est.result.estimate.Err[:, p] / plugin[0][:, p]
         L, rnd = np.array(est.log_likelihood), np.array(est.info["round"])
         falls = any(np.any(np.diff(L[rnd == r]) < 0) for r in np.unique(rnd))
         per_seed.append({"seed": seed, "seconds": time.perf_counter() - t, "iterations": est.iterations,
                          "sensor_ratio": [est.sensor_std[n] / s for n, s in zip(m.sensor_names(), ss)],
                          "drift_ratio": [est.drift_std[m.state_names[i]] / drift[i] for i in p],
-                         "coverage95": float(np.mean(np.abs(z) < 1.959964)), "likelihood_fell": bool(falls),
+                         "coverage95": float(np.mean(np.abs(z) < 1.959964)),
+                         "coverage95_plugin": float(np.mean(np.abs(z_plugin) < 1.959964)), "likelihood_fell": bool(falls),
                          "start_kept": int(kept), "start_log_likelihoods": [r["log_likelihood"] for r in est.info["starts"]]})
         print(f"  seed {seed}: {per_seed[-1]['seconds']:.1f} s, {est.iterations} iterations, coverage "
-              f"{per_seed[-1]['coverage95']:.3f}, start {kept + 1} kept", flush=True)
+              f"{per_seed[-1]['coverage95']:.3f} (plug-in {per_seed[-1]['coverage95_plugin']:.3f}), start {kept + 1} kept",
+              flush=True)
     v = np.median([r["sensor_ratio"] for r in per_seed], axis=0)
     d = np.median([r["drift_ratio"] for r in per_seed], axis=0)
     cov = float(np.mean([r["coverage95"] for r in per_seed]))
+    cov_plugin = float(np.mean([r["coverage95_plugin"] for r in per_seed]))
     scale = (("" if noise_scale == 1.0 else f"_noise{noise_scale:g}") + ("" if constants == "map" else f"_{constants}")
-             + ("" if starts is None else f"_starts{starts}"))
+             + ("" if starts is None else f"_starts{starts}") + ("" if uncertainty == "none" else f"_{uncertainty}"))
     return {"problem": f"study_{model_name}_{frames}x{n_seeds}{scale}", "per_seed": per_seed,
             "median_sensor_ratio": v.tolist(), "median_drift_ratio": d.tolist(), "coverage95": cov,
+            "coverage95_plugin": cov_plugin,
             "acceptance": {"markers_within_10pct": bool(np.all(np.abs(v - 1) < 0.10)),
                            "drift_within_25pct": bool(np.all(np.abs(d - 1) < 0.25)),
                            "coverage_in_0.93_0.97": bool(0.93 <= cov <= 0.97),
@@ -336,6 +342,9 @@ def main(argv=None) -> int:
                     help="SmootherConfig.constants of the study's final smoother result")
     ap.add_argument("--study-starts", type=int, default=None,
                     help="estimate_noise's starts (default: its own default)")
+    ap.add_argument("--study-uncertainty", choices=("none", "curvature"), default="none",
+                    help="estimate_noise's uncertainty (curvature: the states' standard errors include the "
+                         "noise estimate's own; coverage95_plugin is without that term)")
     ap.add_argument("--out", default=str(Path(__file__).resolve().parent / "results" / "noise.json"))
     args = ap.parse_args(argv)
     from run import machine
@@ -362,7 +371,7 @@ def main(argv=None) -> int:
         rows.append(bench_synthetic(args.synthetic_model, args.synthetic_frames, args.synthetic_max_iterations))
         keep(rows[-1])
     studies = [study(args.study_model, args.study_frames, args.study, args.study_noise_scale,
-                     args.study_constants, args.study_starts)] if args.study else []
+                     args.study_constants, args.study_starts, args.study_uncertainty)] if args.study else []
     print(f"{'problem':<26} {'solve s':>8} {'EM s':>8} {'iters':>6} {'E-steps':>7} {'s/iter':>7} {'s/E-step':>8} "
           f"{'iter/solve':>10} {'cap':>4} conv")
     for r in [r for r in rows if "em_seconds" in r]:

@@ -58,7 +58,10 @@ is exact by Fisher's identity (``∂/∂u_g log p(Y|θ) = E[∂/∂u_g log p(Y, 
 / V_g``, likewise for drift groups), and its Hessian is the finite difference of that gradient
 (one extra E-step per parameter, step 0.05 in ``u``). ``se(σ) = σ · sqrt([I⁻¹]_gg)``. It is the
 curvature at the optimum, not a bootstrap: it assumes the model (Brownian motion, Gaussian
-noise) is right.
+noise) is right. The same E-steps give the smoother's sensitivity to each parameter, and the
+result's standard errors then include the noise estimate's own uncertainty,
+``Cov(x | Y, θ̂) + G I⁻¹ Gᵀ`` (:func:`with_noise_uncertainty`; the plug-in ones stay in
+``result.info["plugin_stderr"]``).
 
 **Several maxima.** ``log p(Y | θ)`` can have more than one maximum, and EM climbs to the one
 above its start. On the 3-link arm, whose upper-arm hinge and elbow both swing the hand, EM from
@@ -136,7 +139,8 @@ class NoiseEstimate:
     ``V``, ``R`` (and with ``estimate_x0`` the first frame's ``x0``, ``S0``) to reuse;
     ``log_likelihood``: one value per E-step (first: at the starting noise), never decreasing
     within an outlier round; ``result``: the smoother at the estimated noise (with the user's
-    outlier rejection on all the data); ``standardized``: ``{sensor: (mean, std)}`` of its
+    outlier rejection on all the data; with ``uncertainty="curvature"`` its standard errors
+    include the noise estimate's own uncertainty, :func:`with_noise_uncertainty`); ``standardized``: ``{sensor: (mean, std)}`` of its
     standardised residuals ``r̂ / sqrt(V - J Σ Jᵀ)`` (about (0, 1) when the noise model fits);
     ``warnings``: every doubt, also issued as :class:`~mocap_graph.errors.MocapGraphWarning`.
     """
@@ -697,24 +701,31 @@ def estimate_noise(model: KinematicModel, Ys, priors: Priors, *, per: str = "sen
     # uncertainty: curvature of log p(Y) in log-std (Fisher-identity gradient, finite differences)
     P = len(lay.v_rows) + len(lay.r_groups)
     se_u = np.full(P, np.nan)
+    noise_cov = None  # Cov(u), u the log-std of every group (sensors, then drift)
     if uncertainty == "curvature":
         Y_use = _mask_outliers(model, Ys, em_masks)
         g0 = lay.gradient(st, th)
         Hm = np.zeros((P, P))
+        X_steps = []  # the smoother's answer at each parameter's step: the states' sensitivity
         for j in range(P):
             d = np.zeros(P)
             d[j] = CURVATURE_STEP
             nv = len(lay.v_rows)
             # a step of h in log-std is 2h in log-variance
             cand = _Theta(th.uV + 2 * d[:nv], th.uR + 2 * d[nv:], th.x0p, th.s0p)
-            _, st_j = solve(cand, Y_use, X_cur)
+            res_j, st_j = solve(cand, Y_use, X_cur)
+            X_steps.append([e.X for e in res_j.estimates])
             Hm[:, j] = (lay.gradient(st_j, cand) - g0) / CURVATURE_STEP
         Hm = 0.5 * (Hm + Hm.T)
         try:
             cov_u = np.linalg.inv(-Hm)
             se_u = np.sqrt(np.where(np.diag(cov_u) > 0, np.diag(cov_u), np.nan))
         except np.linalg.LinAlgError:
+            cov_u = None
             notes.append("the curvature of the marginal likelihood is singular: no standard errors")
+        if cov_u is not None:
+            final = with_noise_uncertainty(final, X_cur, X_steps, cov_u, CURVATURE_STEP, notes)
+            noise_cov = cov_u
     std_v, std_r = np.exp(0.5 * th.uV), np.exp(0.5 * th.uR)
     nv = len(lay.v_rows)
     sensor_std = dict(zip(lay.v_names, map(float, std_v)))
@@ -753,9 +764,65 @@ def estimate_noise(model: KinematicModel, Ys, priors: Priors, *, per: str = "sen
     info = {"round": rounds, "halvings": halvings, "steps": steps, "seconds": seconds, "em_seconds": t_em,
             "e_steps": em_esteps,
             "stalled": stalled, "outliers": masks, "em_outliers": em_masks, "n_observed_rows": n_obs,
-            "rounds": round_log, "starts": start_log}
+            "rounds": round_log, "starts": start_log,
+            "log_std_covariance": noise_cov, "log_std_names": list(lay.v_names) + list(lay.r_names)}
     return NoiseEstimate(sensor_std, drift_std, sensor_se, drift_se, uncertainty, est_priors, history,
                          final, standardized, converged, notes, info)
+
+
+def with_noise_uncertainty(result: SmootherResult, X_hat: list[np.ndarray], X_steps: list[list[np.ndarray]],
+                           cov_u: np.ndarray, h: float, notes: list[str] | None = None) -> SmootherResult:
+    """``result`` with standard errors that include the noise estimate's own uncertainty.
+
+    The smoother's intervals at the estimated noise ``θ̂`` treat it as known. To first order in
+    the error of ``u = log σ`` (Kass and Steffey 1989, for empirical Bayes):
+
+        Cov(x | Y) ≈ Cov(x | Y, θ̂) + G Cov(u) Gᵀ,        G_j = (x̂(u + h e_j) ⊖ x̂(u)) / h
+
+    with ``x̂(u)`` the smoother's MAP (``X_hat``: trial trajectories at ``θ̂``; ``X_steps[j]``: at
+    the step of parameter ``j``, the solves of the curvature) and ``Cov(u) = cov_u`` the inverse
+    observed information. Added to every frame's and the constants' variances, to the last
+    frame's covariance ``S_last`` and to ``W_covariance``; the plug-in standard errors stay in
+    ``result.info["plugin_stderr"]``. Negative eigenvalues of ``cov_u`` (a likelihood not
+    concave there) are dropped, with a note."""
+    prob = result.problem
+    p, c = prob.p_idx, prob.w_idx
+    lam, Q = np.linalg.eigh(0.5 * (cov_u + cov_u.T))
+    if np.any(lam < 0) and notes is not None:
+        notes.append(f"the marginal likelihood is not concave in {int(np.sum(lam < 0))} direction(s) of the "
+                     "noise parameters: those were left out of the standard errors' noise term")
+    L = Q * np.sqrt(np.maximum(lam, 0.0))  # cov_u ≈ L Lᵀ
+    Gw = (np.stack([prob.minus_w(Xs[0][0, c], X_hat[0][0, c]) for Xs in X_steps]) / h
+          if c.size else np.zeros((len(X_steps), 0)))
+    Bw = L.T @ Gw  # (P, nWa): G Cov(u) Gᵀ = Bᵀ B
+    extra_W = Bw.T @ Bw
+    estimates, plugin = [], []
+    for i, est in enumerate(result.estimates):
+        Err = est.Err.copy()
+        plugin.append(est.Err)
+        S_last = est.S_last.copy()
+        idx = np.concatenate([p, c])
+        if p.size:
+            G = np.stack([prob.minus_p(Xs[i][:, p], X_hat[i][:, p]) for Xs in X_steps]) / h  # (P, T, n)
+            B = np.einsum("jm,jti->mti", L, G)
+            Err[:, p] = np.sqrt(Err[:, p] ** 2 + np.sum(B**2, axis=0))
+            b_last = np.concatenate([B[:, -1, :], Bw], axis=1)
+        else:
+            b_last = Bw
+        if c.size:
+            Err[:, c] = np.sqrt(Err[:, c] ** 2 + np.diag(extra_W)[None, :])
+        S_last[np.ix_(idx, idx)] += b_last.T @ b_last
+        estimates.append(replace(est, Err=Err, S_last=S_last))
+    Wcov = result.W_covariance.copy()
+    if c.size:
+        pos = {int(j): n for n, j in enumerate(result.model.constant_indices)}
+        sel = np.array([pos[int(j)] for j in c], dtype=int)
+        Wcov[np.ix_(sel, sel)] += extra_W
+    out = replace(result, estimates=estimates, W_covariance=Wcov, info=dict(result.info))
+    out.info["plugin_stderr"] = plugin
+    out.info["noise_uncertainty"] = {"method": "first-order (Kass-Steffey) term G Cov(u) Gᵀ", "step": h,
+                                     "parameters": int(cov_u.shape[0])}
+    return out
 
 
 def _maxima_notes(start_log: list[dict]) -> list[str]:

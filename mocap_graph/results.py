@@ -126,9 +126,12 @@ class Estimate:
         return np.sqrt(np.einsum("tij,tj->ti", Jr**2, err**2))
 
     def rms_residual(self) -> np.ndarray:
-        """(nR,) RMS of each residual row over the frames where it was observed."""
-        with np.errstate(invalid="ignore"):
-            return np.sqrt(np.nanmean(self.residual**2, axis=0))
+        """(nR,) RMS of each residual row over the frames where it was observed (NaN for a row
+        never observed)."""
+        r2 = self.residual**2
+        n = np.sum(~np.isnan(r2), axis=0)
+        total = np.nansum(r2, axis=0)
+        return np.sqrt(np.divide(total, n, out=np.full(total.shape, np.nan), where=n > 0))
 
     def to_toolbox(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """``(X, Err, S, Res, Pred, Cost)`` shaped as the toolbox returns them (columns = frames),

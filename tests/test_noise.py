@@ -508,3 +508,40 @@ def test_five_finger_hand_noise_recovered_with_a_calibrated_model():
     assert np.all(np.abs(v_ratio - 1) < 0.10), v_ratio
     cover = float(np.mean(np.abs(bn.coverage_z(est.result, sim.X_true)) < 1.959964))
     assert 0.90 <= cover <= 0.98, cover
+
+
+def test_standard_errors_include_the_noise_estimate_own_uncertainty():
+    """With ``uncertainty="curvature"`` the result's standard errors are the plug-in ones plus the
+    first-order term of the noise estimate's error, ``G Cov(u) Gᵀ`` with ``G_j`` the change of the
+    smoother's answer per unit of the log-std ``u_j`` (Kass and Steffey 1989): recomputed here
+    from the public API (one smoother per parameter at its std times e^h) and
+    ``info["log_std_covariance"]``, on the linear model where every solve is exact."""
+    from mocap_graph.noise import CURVATURE_STEP as h
+
+    m, Y, pr = linear_trial(3, T=40)
+    est = _quiet(estimate_noise, m, Y, pr, config=PLAIN, starts=1)
+    assert est.uncertainty == "curvature"
+    cov_u, names = est.info["log_std_covariance"], est.info["log_std_names"]
+    assert cov_u.shape == (len(names), len(names)) and np.all(np.linalg.eigvalsh(cov_u) > 0)
+    res = est.result
+    e, plug = res.estimate, res.info["plugin_stderr"][0]
+    idx = np.concatenate([res.problem.p_idx, res.problem.w_idx])
+    G = []
+    for name in names:
+        V, R = np.diag(est.priors.V).copy(), np.diag(est.priors.R).copy()
+        if name in m.sensor_names():
+            s = m.sensor_names().index(name)
+            V[m.r_start[s]:m.r_start[s] + 3] *= np.exp(2 * h)
+        else:
+            R[m.state_index(name)] *= np.exp(2 * h)
+        r_j = mg.smooth(m, Y, Priors(est.priors.x0, est.priors.S0, np.diag(R), np.diag(V)), config=PLAIN)
+        G.append((r_j.estimate.X[:, idx] - e.X[:, idx]) / h)
+    G = np.array(G)  # (P, T, n)
+    expected = np.sqrt(plug[:, idx] ** 2 + np.einsum("jti,jk,kti->ti", G, cov_u, G))
+    assert np.allclose(e.Err[:, idx], expected, rtol=1e-4, atol=1e-9)
+    assert np.all(e.Err[:, idx] > plug[:, idx])  # the noise is never known exactly
+    assert np.allclose(res.W_stderr, expected[-1, res.problem.p_idx.size:], rtol=1e-4)
+    # with uncertainty="none" the intervals are the plug-in ones
+    est0 = _quiet(estimate_noise, m, Y, pr, config=PLAIN, starts=1, uncertainty="none")
+    assert "plugin_stderr" not in est0.result.info
+    assert np.allclose(est0.result.estimate.Err[:, idx], plug[:, idx], rtol=1e-6)

@@ -131,3 +131,23 @@ def test_gate_median_is_numpys():
     for k in range(1, _GATE_WINDOW + 1):
         for a in (rng.chisquare(3, _GATE_WINDOW), np.round(rng.normal(size=_GATE_WINDOW), 1)):
             assert _median_of_first(a, k) == np.median(a[:k])
+
+
+def test_rms_residual_of_a_sensor_never_seen_is_nan_without_a_warning(arm):
+    """A marker missing from a whole trial is normal input: its rows' RMS is NaN, quietly; the
+    other rows are the RMS over the frames where they were observed."""
+    import warnings
+
+    m, sim, pr = arm
+    a, b = m.sensor_names().index("upper_marker"), m.sensor_names().index("hand_marker")
+    Y = sim.Y.copy()
+    Y[:, m.sensor_y_rows(a)] = np.nan  # one marker never seen
+    Y[::2, m.sensor_y_rows(b)] = np.nan  # the other every other frame
+    est = mg.gauss_newton_filter(m, Y, pr)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        rms = est.rms_residual()
+    ra, rb = slice(m.r_start[a], m.r_start[a] + 3), slice(m.r_start[b], m.r_start[b] + 3)
+    assert np.all(np.isnan(rms[ra])) and np.all(np.isfinite(rms[rb]))
+    r = est.residual[1::2, rb]
+    assert np.allclose(rms[rb], np.sqrt(np.mean(r**2, axis=0)))
