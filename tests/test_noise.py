@@ -491,8 +491,8 @@ def test_five_finger_hand_noise_recovered_with_a_calibrated_model():
     abduction and first flexion hinges and 0.02 on the others, 300 frames, EM from the hand's
     compressed priors with ratio 1 (markers 1 mm, angles free to jump). One seed (cost, about
     40 s): every marker within 10% of its true std, log p(Y) never falls, and the 95% intervals
-    of the 26 time-varying entries cover the truth 0.90-0.98 of the time (the 20-seed study,
-    docs/noise.md, holds the acceptance band 0.93-0.97 on the mean and the drift's median)."""
+    of the 26 time-varying entries cover the truth 0.90-0.98 of the time. (The 20-seed study in
+    docs/noise.md: mean coverage 0.939 with the noise term, drift within 25% on 25 of 26 entries.)"""
     import sys
     from pathlib import Path
 
