@@ -207,7 +207,8 @@ def hand_drift(m) -> np.ndarray:
 def synthetic(model_name: str, frames: int, seed: int = 0, imp=None, noise_scale: float = 1.0):
     """(model, simulation, drift std (nX,), sensor std (n_sensors,), starting priors) of a
     family: "arm", "hand" (five-finger, constants estimated), "hand_calibrated" (constants known),
-    "gait" (gait2354, constants estimated) or "gait_calibrated" (constants known); ``imp``: the imported gait model, to reuse;
+    "gait" (gait2354, constants estimated) or "gait_calibrated" (constants known); ``imp``: the
+    imported gait model, to reuse;
     ``noise_scale``: every sensor's noise std times this (the same draws otherwise)."""
     rng = np.random.default_rng(seed)
     if model_name == "arm":

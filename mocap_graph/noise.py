@@ -140,8 +140,9 @@ class NoiseEstimate:
     ``log_likelihood``: one value per E-step (first: at the starting noise), never decreasing
     within an outlier round; ``result``: the smoother at the estimated noise (with the user's
     outlier rejection on all the data; with ``uncertainty="curvature"`` its standard errors
-    include the noise estimate's own uncertainty, :func:`with_noise_uncertainty`); ``standardized``: ``{sensor: (mean, std)}`` of its
-    standardised residuals ``r̂ / sqrt(V - J Σ Jᵀ)`` (about (0, 1) when the noise model fits);
+    include the noise estimate's own uncertainty, :func:`with_noise_uncertainty`);
+    ``standardized``: ``{sensor: (mean, std)}`` of its standardised residuals
+    ``r̂ / sqrt(V - J Σ Jᵀ)`` (about (0, 1) when the noise model fits);
     ``warnings``: every doubt, also issued as :class:`~mocap_graph.errors.MocapGraphWarning`.
     """
 
