@@ -263,21 +263,47 @@ def _with_free_translation(segment: np.ndarray) -> np.ndarray:
 @PROPERTY
 @given(segment_matrices(max_segments=6))
 def test_free_translation_absorbs_translation_only_constants(segment):
-    """Adding a free translation at the root makes every constant whose only effect is a
-    translation (a constant slide or translation with only slides and translations above it)
-    unidentifiable in test 3, and the oracle agrees."""
+    """Adding a free translation at the root makes unidentifiable in test 3, and the oracle
+    agrees, every constant whose only effect is a translation (a constant slide or translation
+    with only slides and translations above it) and that lies on the path of every position
+    sensor: the root's translation moves by -d, the constant by +d, and no sensor sees it.
+    (On one branch of two, only the shift common to both branches' constants is absorbed: two
+    constant offsets under the root, each with its marker, are found by their difference.)"""
+    from mocap_graph.model import SensorType
+
     m2 = KinematicModel.from_segment_matrix(_with_free_translation(segment))
     rep = assert_matches_oracle(m2, seed=2)
     names = rep.full.parameter_names
     N = rep.full.null_space
+    position = [int(s) for s in m2.sensor_segments if m2.sensor[s] == SensorType.POSITION]
     pure = [k for k in range(1, m2.n_segments)
             if m2.category[k] == 2 and m2.joint[k] in (1, 2)
-            and all(m2.joint[a] in (0, 1, 2) for a in _ancestors(m2, k))]
+            and all(m2.joint[a] in (0, 1, 2) for a in _ancestors(m2, k))
+            and all(s == k or k in _ancestors(m2, s) for s in position)]
     for k in pure:
         for i in range(m2.x_start[k], m2.x_start[k] + m2.x_size[k]):
             e = np.zeros(len(names))
             e[names.index(m2.state_names[i])] = 1.0
             assert np.linalg.norm(e - N @ (N.T @ e)) < 1e-8, m2.state_names[i]
+
+
+def test_two_branches_under_a_free_translation_share_one_null_direction_per_axis():
+    """The case Hypothesis 6.173 found: two constant offsets under a free root translation,
+    each with a marker. Only their common shift is unidentifiable (3 directions, one per
+    axis); each offset alone is not."""
+    segment = np.array([[0, 0, 0, 0, 0], [1, 2, 2, 0, 2], [1, 2, 2, 0, 2]])
+    m2 = KinematicModel.from_segment_matrix(_with_free_translation(segment))
+    rep = assert_matches_oracle(m2, seed=2)
+    names = rep.full.parameter_names
+    N = rep.full.null_space
+    assert N.shape[1] == 3
+    for ax in "xyz":
+        common = np.zeros(len(names))
+        common[[names.index(f"seg3.offset.{ax}"), names.index(f"seg4.offset.{ax}")]] = 1 / np.sqrt(2)
+        alone = np.zeros(len(names))
+        alone[names.index(f"seg3.offset.{ax}")] = 1.0
+        assert np.linalg.norm(common - N @ (N.T @ common)) < 1e-8
+        assert np.linalg.norm(alone - N @ (N.T @ alone)) > 0.5
 
 
 @settings(PROPERTY, max_examples=12)
