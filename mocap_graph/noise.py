@@ -707,7 +707,11 @@ def estimate_noise(model: KinematicModel, Ys, priors: Priors, *, per: str = "sen
         Y_use = _mask_outliers(model, Ys, em_masks)
         g0 = lay.gradient(st, th)
         Hm = np.zeros((P, P))
-        X_steps = []  # the smoother's answer at each parameter's step: the states' sensitivity
+        # the smoother's sensitivity to each parameter, G_j = (x̂(u + h e_j) ⊖ x̂(u)) / h, kept
+        # as the estimated entries only (P x T x nPa numbers, not the full states)
+        G_frames: list[list[np.ndarray]] = [[] for _ in X_cur]
+        G_w = []
+        fp = final.problem
         for j in range(P):
             d = np.zeros(P)
             d[j] = CURVATURE_STEP
@@ -715,7 +719,9 @@ def estimate_noise(model: KinematicModel, Ys, priors: Priors, *, per: str = "sen
             # a step of h in log-std is 2h in log-variance
             cand = _Theta(th.uV + 2 * d[:nv], th.uR + 2 * d[nv:], th.x0p, th.s0p)
             res_j, st_j = solve(cand, Y_use, X_cur)
-            X_steps.append([e.X for e in res_j.estimates])
+            for i, (e, X0) in enumerate(zip(res_j.estimates, X_cur)):
+                G_frames[i].append(fp.minus_p(e.X[:, fp.p_idx], X0[:, fp.p_idx]) / CURVATURE_STEP)
+            G_w.append(fp.minus_w(res_j.estimates[0].X[0, fp.w_idx], X_cur[0][0, fp.w_idx]) / CURVATURE_STEP)
             Hm[:, j] = (lay.gradient(st_j, cand) - g0) / CURVATURE_STEP
         Hm = 0.5 * (Hm + Hm.T)
         try:
@@ -725,7 +731,8 @@ def estimate_noise(model: KinematicModel, Ys, priors: Priors, *, per: str = "sen
             cov_u = None
             notes.append("the curvature of the marginal likelihood is singular: no standard errors")
         if cov_u is not None:
-            final = with_noise_uncertainty(final, X_cur, X_steps, cov_u, CURVATURE_STEP, notes)
+            final = with_noise_uncertainty(final, [np.array(g) for g in G_frames], np.array(G_w), cov_u,
+                                           CURVATURE_STEP, notes)
             noise_cov = cov_u
     std_v, std_r = np.exp(0.5 * th.uV), np.exp(0.5 * th.uR)
     nv = len(lay.v_rows)
@@ -771,7 +778,7 @@ def estimate_noise(model: KinematicModel, Ys, priors: Priors, *, per: str = "sen
                          final, standardized, converged, notes, info)
 
 
-def with_noise_uncertainty(result: SmootherResult, X_hat: list[np.ndarray], X_steps: list[list[np.ndarray]],
+def with_noise_uncertainty(result: SmootherResult, G_frames: list[np.ndarray], G_w: np.ndarray,
                            cov_u: np.ndarray, h: float, notes: list[str] | None = None) -> SmootherResult:
     """``result`` with standard errors that include the noise estimate's own uncertainty.
 
@@ -780,12 +787,12 @@ def with_noise_uncertainty(result: SmootherResult, X_hat: list[np.ndarray], X_st
 
         Cov(x | Y) ≈ Cov(x | Y, θ̂) + G Cov(u) Gᵀ,        G_j = (x̂(u + h e_j) ⊖ x̂(u)) / h
 
-    with ``x̂(u)`` the smoother's MAP (``X_hat``: trial trajectories at ``θ̂``; ``X_steps[j]``: at
-    the step of parameter ``j``, the solves of the curvature) and ``Cov(u) = cov_u`` the inverse
-    observed information. Added to every frame's and the constants' variances, to the last
-    frame's covariance ``S_last`` and to ``W_covariance``; the plug-in standard errors stay in
-    ``result.info["plugin_stderr"]``. Negative eigenvalues of ``cov_u`` (a likelihood not
-    concave there) are dropped, with a note."""
+    with ``x̂(u)`` the smoother's MAP; ``G_frames[i]`` (P, T_i, nPa): trial i's estimated
+    time-varying entries, ``G_w`` (P, nWa): the estimated constants (from the solves of the
+    curvature, step ``h``); ``Cov(u) = cov_u`` the inverse observed information. Added to every
+    frame's and the constants' variances, to the last frame's covariance ``S_last`` and to
+    ``W_covariance``; the plug-in standard errors stay in ``result.info["plugin_stderr"]``.
+    Negative eigenvalues of ``cov_u`` (a likelihood not concave there) are dropped, with a note."""
     prob = result.problem
     p, c = prob.p_idx, prob.w_idx
     lam, Q = np.linalg.eigh(0.5 * (cov_u + cov_u.T))
@@ -793,19 +800,16 @@ def with_noise_uncertainty(result: SmootherResult, X_hat: list[np.ndarray], X_st
         notes.append(f"the marginal likelihood is not concave in {int(np.sum(lam < 0))} direction(s) of the "
                      "noise parameters: those were left out of the standard errors' noise term")
     L = Q * np.sqrt(np.maximum(lam, 0.0))  # cov_u ≈ L Lᵀ
-    Gw = (np.stack([prob.minus_w(Xs[0][0, c], X_hat[0][0, c]) for Xs in X_steps]) / h
-          if c.size else np.zeros((len(X_steps), 0)))
-    Bw = L.T @ Gw  # (P, nWa): G Cov(u) Gᵀ = Bᵀ B
+    Bw = L.T @ G_w.reshape(cov_u.shape[0], c.size)  # (P, nWa): G Cov(u) Gᵀ = Bᵀ B
     extra_W = Bw.T @ Bw
+    idx = np.concatenate([p, c])
     estimates, plugin = [], []
     for i, est in enumerate(result.estimates):
         Err = est.Err.copy()
         plugin.append(est.Err)
         S_last = est.S_last.copy()
-        idx = np.concatenate([p, c])
         if p.size:
-            G = np.stack([prob.minus_p(Xs[i][:, p], X_hat[i][:, p]) for Xs in X_steps]) / h  # (P, T, n)
-            B = np.einsum("jm,jti->mti", L, G)
+            B = np.einsum("jm,jti->mti", L, G_frames[i])
             Err[:, p] = np.sqrt(Err[:, p] ** 2 + np.sum(B**2, axis=0))
             b_last = np.concatenate([B[:, -1, :], Bw], axis=1)
         else:
