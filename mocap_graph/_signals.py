@@ -80,8 +80,25 @@ class _DeferredInterrupt:
 
     def __exit__(self, *exc) -> None:
         self._restore()
+        interrupted = exc[0] is not None and issubclass(exc[0], KeyboardInterrupt)
+        if self.immediate and (self.pending or interrupted):
+            forget_partial_compilations()
         if exc[0] is None:
             self.check(_reinstall=False)  # the previous handler stays installed on leaving
+
+
+def forget_partial_compilations() -> None:
+    """Drop every compiled overload of the package's kernels (they reload from numba's cache or
+    compile again on their next call). A Ctrl-C inside numba's compiler can leave a callee's
+    library finalised without its object code; the next compilation that links it then fails
+    with numba's ``RuntimeError: no compiled object yet for <Library ...>`` instead of running
+    (seen in ``tests/test_interrupts.py::test_sigint_while_numba_compiles``)."""
+    from ._jit import kernel_dispatchers
+
+    for d in kernel_dispatchers():
+        reset = getattr(d, "_reset_overloads", None)  # numba's own reset of a dispatcher
+        if reset is not None:
+            reset()
 
 
 def call_kernel(kernel: Any, *args: Any) -> Any:

@@ -271,3 +271,38 @@ def test_comparing_numpy_values_with_codes_runs_no_python_frame(code):
     with pytest.raises(AttributeError):
         getattr(enum_cls, "NO_SUCH_CODE")
 
+
+
+def test_ctrl_c_in_the_compiler_drops_partial_compilations(monkeypatch):
+    """A KeyboardInterrupt out of the compile step (``immediate=True``), raised or swallowed by
+    numba and re-raised on leaving, drops the kernels' compiled overloads, so the next call
+    compiles again instead of linking a half-built library; a normal exit keeps them."""
+    import mocap_graph._jit as jit
+
+    class FakeDispatcher:
+        def __init__(self):
+            self.resets = 0
+
+        def _reset_overloads(self):
+            self.resets += 1
+
+    fakes = [FakeDispatcher(), FakeDispatcher()]
+    monkeypatch.setattr(jit, "kernel_dispatchers", lambda: fakes)
+    old = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        with filters._DeferredInterrupt(immediate=True):
+            pass
+        assert [f.resets for f in fakes] == [0, 0]
+        with pytest.raises(KeyboardInterrupt):
+            with filters._DeferredInterrupt(immediate=True):
+                signal.raise_signal(signal.SIGINT)
+        assert [f.resets for f in fakes] == [1, 1]
+        with pytest.raises(KeyboardInterrupt):  # swallowed inside (as in LLVM's callbacks)
+            with filters._DeferredInterrupt(immediate=True):
+                try:
+                    signal.raise_signal(signal.SIGINT)
+                except KeyboardInterrupt:
+                    pass
+        assert [f.resets for f in fakes] == [2, 2]
+    finally:
+        signal.signal(signal.SIGINT, old)
