@@ -278,7 +278,9 @@ def bench_synthetic(model_name: str, frames: int, max_iterations: int = 100) -> 
 
 
 def study(model_name: str, frames: int, n_seeds: int, noise_scale: float = 1.0, constants: str = "map",
-          starts: int | None = None, uncertainty: str = "none") -> dict:
+          starts: int | None = None, uncertainty: str = "none", on_seed=None) -> dict:
+    """The recovery study over ``n_seeds`` seeds of a family; ``on_seed(row)`` is called with each
+    seed's row as soon as it is measured (a long study keeps what it has measured)."""
     from mocap_graph.graph.smoother import SmootherConfig
 
     per_seed = []
@@ -300,6 +302,8 @@ def study(model_name: str, frames: int, n_seeds: int, noise_scale: float = 1.0, 
                          "coverage95": float(np.mean(np.abs(z) < 1.959964)),
                          "coverage95_plugin": float(np.mean(np.abs(z_plugin) < 1.959964)), "likelihood_fell": bool(falls),
                          "start_kept": int(kept), "start_log_likelihoods": [r["log_likelihood"] for r in est.info["starts"]]})
+        if on_seed is not None:
+            on_seed(per_seed[-1])
         print(f"  seed {seed}: {per_seed[-1]['seconds']:.1f} s, {est.iterations} iterations, coverage "
               f"{per_seed[-1]['coverage95']:.3f} (plug-in {per_seed[-1]['coverage95_plugin']:.3f}), start {kept + 1} kept",
               flush=True)
@@ -372,7 +376,8 @@ def main(argv=None) -> int:
         rows.append(bench_synthetic(args.synthetic_model, args.synthetic_frames, args.synthetic_max_iterations))
         keep(rows[-1])
     studies = [study(args.study_model, args.study_frames, args.study, args.study_noise_scale,
-                     args.study_constants, args.study_starts, args.study_uncertainty)] if args.study else []
+                     args.study_constants, args.study_starts, args.study_uncertainty,
+                     on_seed=lambda r: keep({"problem": f"study seed {r['seed']}", **r}))] if args.study else []
     print(f"{'problem':<26} {'solve s':>8} {'EM s':>8} {'iters':>6} {'E-steps':>7} {'s/iter':>7} {'s/E-step':>8} "
           f"{'iter/solve':>10} {'cap':>4} conv")
     for r in [r for r in rows if "em_seconds" in r]:
