@@ -31,6 +31,8 @@ def main(argv=None) -> int:
     sys.path.insert(0, str(ROOT / "tests"))
     from test_contamination import GAUSSIAN, _case, _quiet_smooth
 
+    import numpy as np
+
     from mocap_graph import validation as val
 
     m, sim, pr, Y_bad, truth = _case("hand", args.seed, args.frames)
@@ -39,7 +41,8 @@ def main(argv=None) -> int:
                           ("contaminated, Gaussian", Y_bad, GAUSSIAN)):
         t = time.perf_counter()
         r = _quiet_smooth(m, Y, pr, cfg)
-        rows[label] = {"angle_rmse_deg": float(val.joint_angle_rmse(r.estimate, sim.X_true)),
+        # joint_angle_rmse is in radians (before 2026-12-13 this row stored radians under this name)
+        rows[label] = {"angle_rmse_deg": float(np.rad2deg(val.joint_angle_rmse(r.estimate, sim.X_true))),
                        "seconds": time.perf_counter() - t, "converged": bool(r.converged)}
         if label == "contaminated, default":
             rows[label]["flagged_share"] = float((r.outliers[0] & truth).sum() / truth.sum())

@@ -151,3 +151,29 @@ def test_rms_residual_of_a_sensor_never_seen_is_nan_without_a_warning(arm):
     assert np.all(np.isnan(rms[ra])) and np.all(np.isfinite(rms[rb]))
     r = est.residual[1::2, rb]
     assert np.allclose(rms[rb], np.sqrt(np.mean(r**2, axis=0)))
+
+
+def test_a_constant_far_from_its_prior_mean_is_named(arm, clean):
+    """The prior-data conflict check: with the prior mean of ``hand_marker.length.x`` put 5 prior
+    standard deviations (15) below the truth, which the markers determine to 0.1, the answer goes
+    to the data and the smoother names that constant, alone, with its distance
+    ``(W - μ) / sd`` (diagonal prior: computed here by hand); with the family's own prior (every
+    constant within 1.4 prior standard deviations) nothing is named; ``inf`` turns it off."""
+    m, sim, pr = arm
+    assert clean[0].info["prior_conflict"] == []
+    assert max(abs(z) for z in clean[0].info["constants_prior_z"].values()) < 2.0
+    j = m.state_names.index("hand_marker.length.x")
+    x0 = pr.x0.copy()
+    x0[j] = sim.X_true[0, j] - 5 * math.sqrt(pr.S0[j, j])
+    bad = dataclasses.replace(pr, x0=x0)
+    with pytest.warns(mg.MocapGraphWarning, match=r"hand_marker\.length\.x \+[45]\.\d"):
+        res = mg.smooth(m, sim.Y, bad)
+    assert res.info["prior_conflict"] == ["hand_marker.length.x"]
+    z = res.info["constants_prior_z"]["hand_marker.length.x"]
+    assert z == pytest.approx((res.estimate.X[0, j] - x0[j]) / math.sqrt(pr.S0[j, j]), rel=1e-9)
+    assert abs(res.estimate.X[0, j] - sim.X_true[0, j]) < 0.5  # the data won
+    off = mg.smooth(m, sim.Y, bad, config=SmootherConfig(prior_conflict_z=math.inf, warn=False))
+    assert off.info["prior_conflict"] == [] and not any("prior standard" in w for w in off.warnings)
+    for v in (math.nan, -1.0, 0.0):
+        with pytest.raises(OptionError, match="prior_conflict_z"):
+            SmootherConfig(prior_conflict_z=v)

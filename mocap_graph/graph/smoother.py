@@ -199,6 +199,16 @@ class SmootherConfig:
     iterations and each constant's move in standard errors. It costs one Gauss-Newton solve and
     ``2 min(nP, nW)`` Jacobian evaluations per iteration, and the objective ends a little above
     the MAP's.
+
+    ``prior_conflict_z`` (4.0): a constant whose answer lies more than this many prior standard
+    deviations from its prior mean, ``|W_i ⊖ μ_i| / sqrt((S0 + R)_ii)``, is named in a warning
+    (``info["constants_prior_z"]`` holds every constant's value, ``info["prior_conflict"]`` the
+    names beyond it). With a prior that describes the calibration's real uncertainty, a constant
+    passes 4 with probability 6e-5. Beyond it the data and the calibration disagree, or the marker
+    set does not determine the constant and the answer went to another configuration: on the
+    synthetic five-finger hand (one marker per phalanx) the joint MAP moves tip-marker offsets
+    from 13 to 40-70 mm and folds distal phalanges, with joint angles 30-60° from the truth
+    (docs/method.md, 'Convergence'). ``inf`` turns the check off.
     """
 
     max_iter: int = 50
@@ -217,6 +227,7 @@ class SmootherConfig:
     acceleration: bool = False
     nonmonotone: int = 5
     constants: str = "map"
+    prior_conflict_z: float = 4.0
 
     def __post_init__(self) -> None:
         from ..kinematics import check_rotations
@@ -231,6 +242,8 @@ class SmootherConfig:
         _check_number("SmootherConfig.max_halvings", self.max_halvings, low=0, integer=True)
         _check_number("SmootherConfig.nonmonotone", self.nonmonotone, low=1, integer=True)
         _check_number("SmootherConfig.divergence_chi2", self.divergence_chi2, low=0.0, open_low=True)
+        if self.prior_conflict_z != float("inf"):  # inf: the check off
+            _check_number("SmootherConfig.prior_conflict_z", self.prior_conflict_z, low=0.0, open_low=True)
         if self.outliers is not None and not isinstance(self.outliers, OutlierRejection):
             raise OptionError(f"outliers must be an OutlierRejection or None, got {self.outliers!r}")
         if self.robust is not None and not isinstance(self.robust, RobustLoss):
@@ -1108,6 +1121,15 @@ def solve_problem(problem: GraphProblem, config: SmootherConfig | None = None,
         constants_info = {"method": "map"}
         if cfg.constants == "marginal" and run.work.nPa and run.work.nWa:
             constants_info = _to_marginal_mode(run, notes)
+        prior_z = constants_prior_z(run.work, run.w)
+        conflict = [n for n, z in prior_z.items() if abs(z) > cfg.prior_conflict_z]
+        if conflict:
+            farthest = sorted(conflict, key=lambda n: -abs(prior_z[n]))
+            notes.append(f"{len(conflict)} constant(s) ended more than {cfg.prior_conflict_z:g} prior standard "
+                         "deviations from their prior mean (most: " + ", ".join(f"{n} {prior_z[n]:+.1f}" for n in farthest[:4])
+                         + "): the data and the calibration disagree, or the sensors do not determine these "
+                         "constants and the answer went to another configuration (with one marker on a segment, "
+                         "a folded or mirrored limb: check the joint angles); see info['constants_prior_z']")
         t_solve = time.perf_counter() - t1
         t2 = time.perf_counter()
         result = _finish(run.work, run.Xp, run.w, run.F, cfg, run.history, run.converged)
@@ -1121,6 +1143,7 @@ def solve_problem(problem: GraphProblem, config: SmootherConfig | None = None,
             "start_objectives": start_objectives, "failed_starts": failed,
             "stop_reason": run.stop, "gradient_norm": gradient_norm, "constants": constants_info,
             "outliers": all_masks, "outlier_rounds": run.rounds, "n_outliers": n_out,
+            "constants_prior_z": prior_z, "prior_conflict": conflict,
             "prescreened": screened, "swaps": swaps, "blame_changes": run.blame_changes,
         })
         if not run.converged:
@@ -1177,6 +1200,19 @@ def _to_marginal_mode(run: _Run, notes: list[str]) -> dict:
         return info
     run.Xp, run.w, run.F = mm.Xp, mm.w, float(F)
     return info
+
+
+def constants_prior_z(problem: GraphProblem, w: np.ndarray) -> dict[str, float]:
+    """Each constant's distance from its prior mean in prior standard deviations,
+    ``(W ⊖ μ)_i / sqrt(C_ii)`` (``C = S0 + R`` on the constants, conditioned on the inactive
+    entries, as the prior factor has it), by state name."""
+    if not problem.nWa:
+        return {}
+    L = np.linalg.inv(problem.Lw_inv)  # C_ww = L Lᵀ
+    sd = np.sqrt(np.sum(L * L, axis=1))
+    z = problem.minus_w(np.asarray(w, float), problem.x0[problem.w_idx]) / sd
+    names = problem.model.state_names
+    return {names[i]: float(v) for i, v in zip(problem.w_idx, z)}
 
 
 def _safe_objective(problem: GraphProblem, s: _Start) -> float:
