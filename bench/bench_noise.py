@@ -25,7 +25,9 @@ a bounded run measures the time per iteration, not the converged estimate: "conv
 synthetic family; per seed the estimated / true std of every marker and drift entry, the
 95%-interval coverage of the time-varying entries, whether ``log p(Y)`` ever fell within an
 outlier round; the medians over seeds against the acceptance (markers within 10%, drift within
-25%, coverage 0.93-0.97).
+25%, coverage 0.93-0.97). A long study runs in parts on separate cores (``--study 10
+--study-first-seed 10 --out part2.json``, ...) joined by ``--study-merge part1.json part2.json
+--out study.json`` (the parts must share every study setting; a seed may not repeat).
 
 Prints a table and writes JSON (settings, machine, rows, total_seconds).
 """
@@ -34,6 +36,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import sys
 import time
 import warnings
@@ -278,13 +281,15 @@ def bench_synthetic(model_name: str, frames: int, max_iterations: int = 100) -> 
 
 
 def study(model_name: str, frames: int, n_seeds: int, noise_scale: float = 1.0, constants: str = "map",
-          starts: int | None = None, uncertainty: str = "none", on_seed=None) -> dict:
-    """The recovery study over ``n_seeds`` seeds of a family; ``on_seed(row)`` is called with each
-    seed's row as soon as it is measured (a long study keeps what it has measured)."""
+          starts: int | None = None, uncertainty: str = "none", on_seed=None, first_seed: int = 0) -> dict:
+    """The recovery study over seeds ``first_seed .. first_seed + n_seeds - 1`` of a family;
+    ``on_seed(row)`` is called with each seed's row as soon as it is measured (a long study keeps
+    what it has measured). Parts of one study run on separate cores (``first_seed``) are joined
+    by :func:`merge_studies`."""
     from mocap_graph.graph.smoother import SmootherConfig
 
     per_seed = []
-    for seed in range(n_seeds):
+    for seed in range(first_seed, first_seed + n_seeds):
         m, sim, drift, ss, pr = synthetic(model_name, frames, seed, noise_scale=noise_scale)
         t = time.perf_counter()
         kw = {} if starts is None else {"starts": starts}
@@ -307,19 +312,49 @@ def study(model_name: str, frames: int, n_seeds: int, noise_scale: float = 1.0, 
         print(f"  seed {seed}: {per_seed[-1]['seconds']:.1f} s, {est.iterations} iterations, coverage "
               f"{per_seed[-1]['coverage95']:.3f} (plug-in {per_seed[-1]['coverage95_plugin']:.3f}), start {kept + 1} kept",
               flush=True)
+    scale = (("" if noise_scale == 1.0 else f"_noise{noise_scale:g}") + ("" if constants == "map" else f"_{constants}")
+             + ("" if starts is None else f"_starts{starts}") + ("" if uncertainty == "none" else f"_{uncertainty}"))
+    return summarize_study(f"study_{model_name}_{frames}x{{n}}{scale}", per_seed)
+
+
+def summarize_study(problem: str, per_seed: list[dict]) -> dict:
+    """The study's row from its seeds' rows: medians over seeds of the estimated / true std of
+    every marker and drift entry, the mean 95% coverage, and the acceptance (markers within 10%,
+    drift within 25%, coverage 0.93-0.97, ``log p(Y)`` never fell). ``{n}`` in ``problem``
+    becomes the number of seeds."""
     v = np.median([r["sensor_ratio"] for r in per_seed], axis=0)
     d = np.median([r["drift_ratio"] for r in per_seed], axis=0)
     cov = float(np.mean([r["coverage95"] for r in per_seed]))
     cov_plugin = float(np.mean([r["coverage95_plugin"] for r in per_seed]))
-    scale = (("" if noise_scale == 1.0 else f"_noise{noise_scale:g}") + ("" if constants == "map" else f"_{constants}")
-             + ("" if starts is None else f"_starts{starts}") + ("" if uncertainty == "none" else f"_{uncertainty}"))
-    return {"problem": f"study_{model_name}_{frames}x{n_seeds}{scale}", "per_seed": per_seed,
+    return {"problem": problem.replace("{n}", str(len(per_seed))), "per_seed": per_seed,
             "median_sensor_ratio": v.tolist(), "median_drift_ratio": d.tolist(), "coverage95": cov,
             "coverage95_plugin": cov_plugin,
             "acceptance": {"markers_within_10pct": bool(np.all(np.abs(v - 1) < 0.10)),
                            "drift_within_25pct": bool(np.all(np.abs(d - 1) < 0.25)),
                            "coverage_in_0.93_0.97": bool(0.93 <= cov <= 0.97),
                            "likelihood_never_fell": not any(r["likelihood_fell"] for r in per_seed)}}
+
+
+def merge_studies(paths: list[str]) -> dict:
+    """One study row from the JSON reports of its parts (``--study-first-seed``): the parts must
+    share every study setting and no seed may repeat."""
+    keys = ("study_model", "study_frames", "study_noise_scale", "study_constants", "study_starts",
+            "study_uncertainty")
+    reports = [json.loads(Path(f).read_text()) for f in paths]
+    first = {k: reports[0]["settings"][k] for k in keys}
+    for f, r in zip(paths, reports):
+        got = {k: r["settings"][k] for k in keys}
+        if got != first:
+            raise ValueError(f"{f}: study settings {got} differ from {paths[0]}'s {first}")
+    rows = [r for rep in reports for r in rep["rows"] if r["problem"].startswith("study_")]
+    if len(rows) != len(paths):
+        raise ValueError(f"expected one study row per file ({len(paths)}), found {len(rows)}")
+    per_seed = sorted((s for r in rows for s in r["per_seed"]), key=lambda s: s["seed"])
+    seeds = [s["seed"] for s in per_seed]
+    if len(set(seeds)) != len(seeds):
+        raise ValueError(f"a seed appears in more than one part: seeds {seeds}")
+    name = rows[0]["problem"]
+    return summarize_study(re.sub(r"_(\d+)x\d+", r"_\1x{n}", name, count=1), per_seed)
 
 
 def main(argv=None) -> int:
@@ -339,6 +374,10 @@ def main(argv=None) -> int:
     ap.add_argument("--hand-grid", action="store_true", help="also the hand-tuned grid of ratio x datV")
     ap.add_argument("--hand-grid-only", action="store_true", help="only the hand-tuned grid (no EM)")
     ap.add_argument("--study", type=int, default=0, help="seeds of the recovery study (0: none)")
+    ap.add_argument("--study-first-seed", type=int, default=0,
+                    help="the study's first seed (parts of one study on separate cores; join with --study-merge)")
+    ap.add_argument("--study-merge", nargs="+", default=None, metavar="JSON",
+                    help="only join the study rows of these reports (parts with the same settings) into --out")
     ap.add_argument("--study-model", choices=FAMILIES, default="arm")
     ap.add_argument("--study-frames", type=int, default=1000)
     ap.add_argument("--study-noise-scale", type=float, default=1.0,
@@ -365,6 +404,12 @@ def main(argv=None) -> int:
             fh.write(json.dumps(row, default=float) + "\n")
         print(f"measured {row['problem']}", flush=True)
 
+    if args.study_merge:
+        studies = [merge_studies(args.study_merge)]
+        args.skip_hand, args.synthetic_frames, args.study = True, 0, 0
+        settings = json.loads(Path(args.study_merge[0]).read_text())["settings"]
+        for k in [k for k in settings if k.startswith("study_") and k not in ("study_merge", "study_first_seed")]:
+            setattr(args, k, settings[k])
     if args.hand_grid_only:
         rows.append(bench_hand_grid_only(args.hand_frames))
         keep(rows[-1])
@@ -375,9 +420,13 @@ def main(argv=None) -> int:
     if args.synthetic_frames:
         rows.append(bench_synthetic(args.synthetic_model, args.synthetic_frames, args.synthetic_max_iterations))
         keep(rows[-1])
-    studies = [study(args.study_model, args.study_frames, args.study, args.study_noise_scale,
-                     args.study_constants, args.study_starts, args.study_uncertainty,
-                     on_seed=lambda r: keep({"problem": f"study seed {r['seed']}", **r}))] if args.study else []
+    if args.study:
+        studies = [study(args.study_model, args.study_frames, args.study, args.study_noise_scale,
+                         args.study_constants, args.study_starts, args.study_uncertainty,
+                         on_seed=lambda r: keep({"problem": f"study seed {r['seed']}", **r}),
+                         first_seed=args.study_first_seed)]
+    elif not args.study_merge:
+        studies = []
     print(f"{'problem':<26} {'solve s':>8} {'EM s':>8} {'iters':>6} {'E-steps':>7} {'s/iter':>7} {'s/E-step':>8} "
           f"{'iter/solve':>10} {'cap':>4} conv")
     for r in [r for r in rows if "em_seconds" in r]:

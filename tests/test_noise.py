@@ -545,3 +545,42 @@ def test_standard_errors_include_the_noise_estimate_own_uncertainty():
     est0 = _quiet(estimate_noise, m, Y, pr, config=PLAIN, starts=1, uncertainty="none")
     assert "plugin_stderr" not in est0.result.info
     assert np.allclose(est0.result.estimate.Err[:, idx], plug[:, idx], rtol=1e-6)
+
+
+def test_a_study_run_in_parts_merges_into_the_study_run_at_once(tmp_path):
+    """``bench_noise --study-first-seed`` parts joined by ``merge_studies`` give the same medians,
+    coverage and acceptance as the study's seeds summarised together; parts with different study
+    settings, or a seed measured twice, are refused (naming the file, or the seeds)."""
+    import json
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "bench"))
+    import bench_noise as bn
+
+    rng = np.random.default_rng(3)
+    rows = [{"seed": s, "sensor_ratio": list(1 + 0.05 * rng.standard_normal(4)),
+             "drift_ratio": list(1 + 0.2 * rng.standard_normal(3)), "coverage95": float(0.9 + 0.1 * rng.random()),
+             "coverage95_plugin": 0.9, "likelihood_fell": s == 4} for s in range(5)]
+    settings = {"study_model": "arm", "study_frames": 100, "study_noise_scale": 1.0, "study_constants": "map",
+                "study_starts": 1, "study_uncertainty": "none"}
+    files = []
+    for k, part in enumerate((rows[3:], rows[:3])):  # out of order on purpose
+        f = tmp_path / f"part{k}.json"
+        f.write_text(json.dumps({"settings": settings, "rows": [bn.summarize_study("study_arm_100x{n}_starts1", part)]}))
+        files.append(str(f))
+    merged = bn.merge_studies(files)
+    whole = bn.summarize_study("study_arm_100x{n}_starts1", rows)
+    assert merged["problem"] == whole["problem"] == "study_arm_100x5_starts1"
+    assert [r["seed"] for r in merged["per_seed"]] == list(range(5))
+    np.testing.assert_allclose(merged["median_sensor_ratio"], whole["median_sensor_ratio"])
+    np.testing.assert_allclose(merged["median_drift_ratio"], whole["median_drift_ratio"])
+    assert merged["coverage95"] == pytest.approx(whole["coverage95"])
+    assert merged["acceptance"] == whole["acceptance"] and not merged["acceptance"]["likelihood_never_fell"]
+    with pytest.raises(ValueError, match="more than one part"):
+        bn.merge_studies([files[0], files[0]])
+    other = tmp_path / "other.json"
+    other.write_text(json.dumps({"settings": {**settings, "study_frames": 300},
+                                 "rows": [bn.summarize_study("study_arm_300x{n}_starts1", rows[:1])]}))
+    with pytest.raises(ValueError, match="other.json"):
+        bn.merge_studies([files[0], str(other)])

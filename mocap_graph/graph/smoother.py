@@ -204,10 +204,12 @@ class SmootherConfig:
     deviations from its prior mean, ``|W_i ⊖ μ_i| / sqrt((S0 + R)_ii)``, is named in a warning
     (``info["constants_prior_z"]`` holds every constant's value, ``info["prior_conflict"]`` the
     names beyond it). With a prior that describes the calibration's real uncertainty, a constant
-    passes 4 with probability 6e-5. Beyond it the data and the calibration disagree, or the marker
-    set does not determine the constant and the answer went to another configuration: on the
+    passes 4 with probability 6e-5. Beyond it the data and the prior disagree (a prior mean of 0
+    for a length, as in the original's hand example, or a prior narrower than the calibration's
+    real uncertainty), or the marker set does not determine the constant and the answer went to
+    another configuration: on the
     synthetic five-finger hand (one marker per phalanx) the joint MAP moves tip-marker offsets
-    from 13 to 40-70 mm and folds distal phalanges, with joint angles 30-60° from the truth
+    from 13 to 40-70 mm and folds distal phalanges, with joint angles 30-65° from the truth
     (docs/method.md, 'Convergence'). ``inf`` turns the check off.
     """
 
@@ -1127,9 +1129,11 @@ def solve_problem(problem: GraphProblem, config: SmootherConfig | None = None,
             farthest = sorted(conflict, key=lambda n: -abs(prior_z[n]))
             notes.append(f"{len(conflict)} constant(s) ended more than {cfg.prior_conflict_z:g} prior standard "
                          "deviations from their prior mean (most: " + ", ".join(f"{n} {prior_z[n]:+.1f}" for n in farthest[:4])
-                         + "): the data and the calibration disagree, or the sensors do not determine these "
-                         "constants and the answer went to another configuration (with one marker on a segment, "
-                         "a folded or mirrored limb: check the joint angles); see info['constants_prior_z']")
+                         + "): the data and the prior disagree (a prior mean far from this subject, such as "
+                         "0 for a length, or a prior narrower than the calibration's real uncertainty), or the "
+                         "sensors do not determine these constants and the answer went to another configuration "
+                         "(with one marker on a segment: a folded or mirrored limb; check the joint angles); see "
+                         "info['constants_prior_z'] and SmootherConfig.prior_conflict_z")
         t_solve = time.perf_counter() - t1
         t2 = time.perf_counter()
         result = _finish(run.work, run.Xp, run.w, run.F, cfg, run.history, run.converged)
