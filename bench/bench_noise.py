@@ -36,7 +36,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import re
 import sys
 import time
 import warnings
@@ -312,9 +311,21 @@ def study(model_name: str, frames: int, n_seeds: int, noise_scale: float = 1.0, 
         print(f"  seed {seed}: {per_seed[-1]['seconds']:.1f} s, {est.iterations} iterations, coverage "
               f"{per_seed[-1]['coverage95']:.3f} (plug-in {per_seed[-1]['coverage95_plugin']:.3f}), start {kept + 1} kept",
               flush=True)
+    return summarize_study(study_name(model_name, frames, noise_scale, constants, starts, uncertainty), per_seed)
+
+
+#: the settings (``--study-*`` options) that define a study; its parts must share them
+STUDY_SETTINGS = ("study_model", "study_frames", "study_noise_scale", "study_constants", "study_starts",
+                  "study_uncertainty")
+
+
+def study_name(model_name: str, frames: int, noise_scale: float = 1.0, constants: str = "map",
+               starts: int | None = None, uncertainty: str = "none") -> str:
+    """The study's row name, ``{n}`` standing for its number of seeds (the arguments of
+    :data:`STUDY_SETTINGS`, in order)."""
     scale = (("" if noise_scale == 1.0 else f"_noise{noise_scale:g}") + ("" if constants == "map" else f"_{constants}")
              + ("" if starts is None else f"_starts{starts}") + ("" if uncertainty == "none" else f"_{uncertainty}"))
-    return summarize_study(f"study_{model_name}_{frames}x{{n}}{scale}", per_seed)
+    return f"study_{model_name}_{frames}x{{n}}{scale}"
 
 
 def summarize_study(problem: str, per_seed: list[dict]) -> dict:
@@ -335,15 +346,14 @@ def summarize_study(problem: str, per_seed: list[dict]) -> dict:
                            "likelihood_never_fell": not any(r["likelihood_fell"] for r in per_seed)}}
 
 
-def merge_studies(paths: list[str]) -> dict:
-    """One study row from the JSON reports of its parts (``--study-first-seed``): the parts must
-    share every study setting and no seed may repeat."""
-    keys = ("study_model", "study_frames", "study_noise_scale", "study_constants", "study_starts",
-            "study_uncertainty")
+def merge_studies(paths: list[str]) -> tuple[dict, dict]:
+    """(the study's row, its settings) from the JSON reports of its parts
+    (``--study-first-seed``): the parts must share every one of :data:`STUDY_SETTINGS` and no
+    seed may repeat."""
     reports = [json.loads(Path(f).read_text()) for f in paths]
-    first = {k: reports[0]["settings"][k] for k in keys}
+    first = {k: reports[0]["settings"][k] for k in STUDY_SETTINGS}
     for f, r in zip(paths, reports):
-        got = {k: r["settings"][k] for k in keys}
+        got = {k: r["settings"][k] for k in STUDY_SETTINGS}
         if got != first:
             raise ValueError(f"{f}: study settings {got} differ from {paths[0]}'s {first}")
     rows = [r for rep in reports for r in rep["rows"] if r["problem"].startswith("study_")]
@@ -353,8 +363,7 @@ def merge_studies(paths: list[str]) -> dict:
     seeds = [s["seed"] for s in per_seed]
     if len(set(seeds)) != len(seeds):
         raise ValueError(f"a seed appears in more than one part: seeds {seeds}")
-    name = rows[0]["problem"]
-    return summarize_study(re.sub(r"_(\d+)x\d+", r"_\1x{n}", name, count=1), per_seed)
+    return summarize_study(study_name(*first.values()), per_seed), first
 
 
 def main(argv=None) -> int:
@@ -404,12 +413,12 @@ def main(argv=None) -> int:
             fh.write(json.dumps(row, default=float) + "\n")
         print(f"measured {row['problem']}", flush=True)
 
-    if args.study_merge:
-        studies = [merge_studies(args.study_merge)]
+    studies = []
+    if args.study_merge:  # only the join: the report's settings are the parts'
+        merged, settings = merge_studies(args.study_merge)
+        studies.append(merged)
         args.skip_hand, args.synthetic_frames, args.study = True, 0, 0
-        settings = json.loads(Path(args.study_merge[0]).read_text())["settings"]
-        for k in [k for k in settings if k.startswith("study_") and k not in ("study_merge", "study_first_seed")]:
-            setattr(args, k, settings[k])
+        vars(args).update(settings)
     if args.hand_grid_only:
         rows.append(bench_hand_grid_only(args.hand_frames))
         keep(rows[-1])
@@ -421,12 +430,10 @@ def main(argv=None) -> int:
         rows.append(bench_synthetic(args.synthetic_model, args.synthetic_frames, args.synthetic_max_iterations))
         keep(rows[-1])
     if args.study:
-        studies = [study(args.study_model, args.study_frames, args.study, args.study_noise_scale,
-                         args.study_constants, args.study_starts, args.study_uncertainty,
-                         on_seed=lambda r: keep({"problem": f"study seed {r['seed']}", **r}),
-                         first_seed=args.study_first_seed)]
-    elif not args.study_merge:
-        studies = []
+        studies.append(study(args.study_model, args.study_frames, args.study, args.study_noise_scale,
+                             args.study_constants, args.study_starts, args.study_uncertainty,
+                             on_seed=lambda r: keep({"problem": f"study seed {r['seed']}", **r}),
+                             first_seed=args.study_first_seed))
     print(f"{'problem':<26} {'solve s':>8} {'EM s':>8} {'iters':>6} {'E-steps':>7} {'s/iter':>7} {'s/E-step':>8} "
           f"{'iter/solve':>10} {'cap':>4} conv")
     for r in [r for r in rows if "em_seconds" in r]:

@@ -569,7 +569,8 @@ def test_a_study_run_in_parts_merges_into_the_study_run_at_once(tmp_path):
         f = tmp_path / f"part{k}.json"
         f.write_text(json.dumps({"settings": settings, "rows": [bn.summarize_study("study_arm_100x{n}_starts1", part)]}))
         files.append(str(f))
-    merged = bn.merge_studies(files)
+    merged, merged_settings = bn.merge_studies(files)
+    assert merged_settings == settings
     whole = bn.summarize_study("study_arm_100x{n}_starts1", rows)
     assert merged["problem"] == whole["problem"] == "study_arm_100x5_starts1"
     assert [r["seed"] for r in merged["per_seed"]] == list(range(5))
