@@ -3,7 +3,7 @@ on one long synthetic five-finger hand, and the filters' speed with BLAS limited
 against all threads while a parallel load runs.
 
     python bench/bench_trust.py [--frames 6000] [--filter-frames 6000] [--load-seconds 120]
-                                [--out bench/results/bench_trust.json]
+                                [--calibrated] [--no-load] [--out bench/results/bench_trust.json]
 
 1. **Smoother vs filter, same data, same run.** One seeded trial of
    :func:`mocap_graph.simulate_five_finger_hand` (``--frames`` 6 000 at 100 Hz, 21 markers,
@@ -11,6 +11,8 @@ against all threads while a parallel load runs.
    end: start selection, solve, marginals). Reported: wall time, iterations (smoother: Gauss-
    Newton iterations; filter: mean per frame), converged, stop reason, the time ratio (target:
    at most 8x the filter's). A warm-up on 200 frames first (numba kernels, GTSAM allocations).
+   ``--calibrated``: the hand's constants held at their true values (``trust_study.trial_data``),
+   so only the frames are estimated. ``--no-load`` stops after this part.
 2. **Filters under a parallel load.** A second process multiplies 400 x 400 numpy matrices in a
    loop (its BLAS with all threads) for at most ``--load-seconds``; meanwhile the EKF and the
    Gauss-Newton filter run on the hand data (``--filter-frames``) with BLAS limited to one
@@ -54,9 +56,10 @@ print(n, flush=True)
 """
 
 
-def smoother_vs_filter(n_frames: int, seed: int = 0) -> dict:
-    setup, sim, priors = mg.simulate_five_finger_hand(n_frames, seed=seed)
-    m = setup.model
+def smoother_vs_filter(n_frames: int, seed: int = 0, calibrated: bool = False) -> dict:
+    from trust_study import trial_data  # the trust study's trials: the same family and options
+
+    m, sim, priors = trial_data(seed, 50.0, n_frames, None, calibrated)
     warm = sim.Y[:200]
     mg.gauss_newton_filter(m, warm, priors)
     mg.smooth(m, warm, priors)
@@ -68,7 +71,7 @@ def smoother_vs_filter(n_frames: int, seed: int = 0) -> dict:
     t_s = time.perf_counter() - t0
     p = res.problem
     F_f = float(p.objective([f.X[:, p.p_idx]], f.X[-1, p.w_idx]))
-    return dict(frames=n_frames, nX=m.nX, nR=m.nR, filter_seconds=t_f,
+    return dict(frames=n_frames, calibrated=bool(calibrated), nX=m.nX, nR=m.nR, filter_seconds=t_f,
                 filter_iterations_per_frame=float(np.mean(f.iterations)),
                 smoother_seconds=t_s, smoother_iterations=len(res.history),
                 smoother_converged=bool(res.converged),
@@ -133,13 +136,17 @@ def main(argv=None) -> dict:
     ap.add_argument("--filter-frames", type=int, default=6000)
     ap.add_argument("--load-seconds", type=float, default=120.0)
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--calibrated", action="store_true",
+                    help="the hand's 82 constants held at their true values (a calibrated model)")
+    ap.add_argument("--no-load", action="store_true", help="skip part 2 (the filters under a load)")
     ap.add_argument("--out", default=str(ROOT / "bench" / "results" / "bench_trust.json"))
     args = ap.parse_args(argv)
     from run import machine
 
     t_all = time.perf_counter()
-    sv = smoother_vs_filter(args.frames)
-    print(f"five-finger hand, {sv['frames']} frames (nX {sv['nX']}, nR {sv['nR']})")
+    sv = smoother_vs_filter(args.frames, calibrated=args.calibrated)
+    print(f"five-finger hand, {sv['frames']} frames (nX {sv['nX']}, nR {sv['nR']}), constants "
+          f"{'known (calibrated)' if args.calibrated else 'estimated'}")
     print(f"  {'estimator':<28} {'seconds':>9} {'iterations':>11} {'converged':>10}  stop")
     print(f"  {'Gauss-Newton filter':<28} {sv['filter_seconds']:>9.2f} {sv['filter_iterations_per_frame']:>11.2f} "
           f"{'':>10}  (mean iterations per frame)")
@@ -148,6 +155,16 @@ def main(argv=None) -> dict:
           f"{sv['smoother_gradient_norm']:.3g}, start {sv['smoother_start']!r})")
     print(f"  smoother / filter time {sv['time_ratio']:.2f}x (target <= 8x); objective smoother "
           f"{sv['smoother_objective']:.6g}, filter trajectory {sv['filter_objective']:.6g}", flush=True)
+    checks = [dict(check="smoother on the hand converged", holds=sv["smoother_converged"],
+                   measured=f"{sv['smoother_iterations']} iterations, {sv['stop_reason']}"),
+              dict(check="smoother time <= 8x the Gauss-Newton filter's", holds=sv["time_ratio"] <= 8.0,
+                   measured=f"{sv['time_ratio']:.2f}x")]
+    from trust_study import finish_report
+
+    if args.no_load:
+        report = dict(settings=vars(args), machine=machine(), smoother_vs_filter=sv,
+                      acceptance=checks, total_seconds=time.perf_counter() - t_all)
+        return finish_report(report, checks, args.out)
     ld = filters_under_load(args.filter_frames, args.load_seconds, args.repeats)
     print(f"\nfilters on {ld['frames']} hand frames, frames/s (best of {args.repeats}); BLAS threads "
           f"{ld['blas_threads']}; parallel load: numpy 400x400 products in a second process")
@@ -158,12 +175,6 @@ def main(argv=None) -> dict:
               f"{ld['load_all_threads'][name]['frames_per_second']:>12,.0f}")
     if not ld["load_ran_throughout"]:
         print("  (the load ended before the measurements did: raise --load-seconds)")
-    checks = [dict(check="smoother on the hand converged", holds=sv["smoother_converged"],
-                   measured=f"{sv['smoother_iterations']} iterations, {sv['stop_reason']}"),
-              dict(check="smoother time <= 8x the Gauss-Newton filter's", holds=sv["time_ratio"] <= 8.0,
-                   measured=f"{sv['time_ratio']:.2f}x")]
-    from trust_study import finish_report
-
     report = dict(settings=vars(args), machine=machine(), smoother_vs_filter=sv, filters_under_load=ld,
                   acceptance=checks, total_seconds=time.perf_counter() - t_all)
     return finish_report(report, checks, args.out)

@@ -3,6 +3,8 @@ filter on every trial, and does it stay put when the data go wrong?
 
     python bench/trust_study.py [--trials 30] [--frames 1000] [--settings ratio50,original]
                                 [--outlier-trials 3] [--no-outliers] [--out bench/results/trust_study.json]
+                                [--first-seed K] [--noise MM] [--calibrated]
+    python bench/trust_study.py --merge part1.json part2.json --out study.json
 
 **Cross-validation study** (:func:`run_trust_study`). Per seed, a synthetic five-finger hand
 (:func:`mocap_graph.simulate_five_finger_hand`: 21 markers, 100 Hz, 1 mm noise, constants
@@ -23,6 +25,19 @@ outliers=None)``: no robust loss, no outlier rejection) on the
 clean data, on data with 5% of the marker samples replaced by gross errors (10x the noise to
 50 mm) plus two 1 s label swaps of neighbouring markers (:func:`mocap_graph.validation.corrupt`),
 and with a single glitch of 1e3, 1e6, 1e12 in one sample (:func:`mocap_graph.validation.glitch`).
+
+**The floor no estimator goes below.** The withheld samples are noisy, so their errors have a
+floor: the noise itself (with 1 mm per axis, an RMS of about sqrt(3) = 1.73 mm). Every trial
+also reports the errors of the noise-free truth at the same samples (``oracle_*``, from
+``simulation.Y_clean``) and ``oracle_rms_ratio`` = oracle RMS / filter RMS, the smallest RMS
+ratio any estimator can expect on that trial. ``--noise`` sets the markers' noise (mm; the
+family's 1 mm by default) and ``--calibrated`` holds the 82 constants at their true values (a
+calibrated model) instead of estimating them from the family's priors.
+
+A long study runs in parts on separate cores (``--first-seed 15 --trials 15``, one ``--out`` each)
+joined by ``--merge part1.json part2.json --out study.json`` (:func:`merge_studies`: the parts
+must share frames, settings, noise and calibration, and no seed may repeat; the acceptance lines
+are recomputed over the joined rows).
 
 Everything runs in this process, one trial after another (the estimators limit BLAS to one
 thread themselves). Prints a table and writes JSON (same layout as ``bench/run.py``: settings,
@@ -48,6 +63,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
 
 import mocap_graph as mg  # noqa: E402
+from mocap_graph.simulate import five_finger_hand  # noqa: E402
 from mocap_graph import validation as val  # noqa: E402
 
 #: name -> ratio of the compressed priors (everything else: the original's hand settings at 100 Hz)
@@ -71,13 +87,34 @@ def _filter_objective(res, f) -> float:
     return float(res.problem.objective([f.X[:, p.p_idx]], f.X[-1, p.w_idx]))
 
 
-def run_trial(seed: int, setting: str, n_frames: int) -> dict:
+def trial_data(seed: int, ratio: float, n_frames: int, noise: float | None = None,
+               calibrated: bool = False):
+    """(model, simulation, priors) of one trial: :func:`mocap_graph.simulate_five_finger_hand`
+    with the markers' noise ``noise`` (mm; None: the family's) and, with ``calibrated``, the
+    constants held at their true values (``model.with_known``, prior mean at the truth)."""
+    setup = five_finger_hand()
+    if noise is not None:
+        setup = dataclasses.replace(setup, position_noise=float(noise))
+    _, sim, priors = mg.simulate_five_finger_hand(n_frames, seed=seed, ratio=ratio, setup=setup)
+    m = setup.model
+    if calibrated:
+        c = m.constant_indices
+        m = m.with_known(sorted(set(np.flatnonzero(m.known).tolist()) | set(c.tolist())))
+        x0 = np.array(priors.x0, float)
+        x0[c] = setup.x_base[c]
+        priors = setup.priors(ratio, x0=x0)
+    return m, sim, priors
+
+
+def run_trial(seed: int, setting: str, n_frames: int, noise: float | None = None,
+              calibrated: bool = False) -> dict:
     """One seed, one setting: the filter and the default smoother on 90% of the samples."""
     ratio = SETTINGS[setting]
-    setup, sim, priors = mg.simulate_five_finger_hand(n_frames, seed=seed, ratio=ratio)
-    m = setup.model
+    m, sim, priors = trial_data(seed, ratio, n_frames, noise, calibrated)
     Y_train, mask = val.withhold(m, sim.Y, WITHHELD_FRACTION, seed=10_000 + seed)
     row: dict = dict(seed=seed, setting=setting, ratio=ratio, frames=n_frames,
+                     noise=float(five_finger_hand().position_noise if noise is None else noise),
+                     calibrated=bool(calibrated),
                      withheld=int(mask.sum()))
     t0 = time.perf_counter()
     f = mg.gauss_newton_filter(m, Y_train, priors)
@@ -99,14 +136,18 @@ def run_trial(seed: int, setting: str, n_frames: int) -> dict:
         row[f"{who}_rms"], row[f"{who}_median"], row[f"{who}_p99"] = e.rms, e.median, e.p99
         row[f"{who}_angle_rmse_deg"] = float(np.rad2deg(val.joint_angle_rmse(
             f if who == "filter" else res.estimate, sim.X_true)))
+    eo = val.prediction_errors(sim.Y_clean, sim.Y, mask, model=m)  # the noise-free truth
+    row["oracle_rms"], row["oracle_median"], row["oracle_p99"] = eo.rms, eo.median, eo.p99
     for k in ("rms", "median", "p99"):
         row[f"{k}_ratio"] = row[f"smoother_{k}"] / row[f"filter_{k}"]
+    row["oracle_rms_ratio"] = row["oracle_rms"] / row["filter_rms"]
     return row
 
 
 def run_trust_study(n_trials: int = 30, n_frames: int = 1000,
                     settings: tuple[str, ...] = ("ratio50", "original"), seeds=None,
-                    progress: bool = False, partial: str | None = None) -> dict:
+                    progress: bool = False, partial: str | None = None,
+                    noise: float | None = None, calibrated: bool = False) -> dict:
     """The cross-validation study; returns ``{"rows": [...], "acceptance": [...],
     "seconds": ...}``. ``seeds`` defaults to ``range(n_trials)``. With ``partial`` (a path), every
     finished row is appended to that file as one JSON line (a long run leaves what finished)."""
@@ -119,7 +160,7 @@ def run_trust_study(n_trials: int = 30, n_frames: int = 1000,
     for seed in seeds:
         for s in settings:
             try:
-                row = run_trial(seed, s, n_frames)
+                row = run_trial(seed, s, n_frames, noise, calibrated)
             except Exception as exc:  # a crash is a result too: record it, keep going
                 row = dict(seed=seed, setting=s, frames=n_frames,
                            error=f"{type(exc).__name__}: {exc}", traceback=traceback.format_exc())
@@ -162,8 +203,11 @@ def acceptance(rows: list[dict], settings) -> list[dict]:
             add("[ratio50] withheld-sample RMS: smoother < filter on every trial", every == n,
                 f"{every}/{n}; ratio worst {max(rr) if rr else float('nan'):.3g}")
             med = statistics.median(rr) if rr else float("nan")
+            oracle = [r["oracle_rms_ratio"] for r in ok if "oracle_rms_ratio" in r]
+            floor = (f"; the noise-free truth's ratio (the floor) median {statistics.median(oracle):.3g}, "
+                     f"above 0.7 on {sum(v > 0.7 for v in oracle)}/{len(oracle)}") if oracle else ""
             add("[ratio50] median RMS ratio smoother/filter <= 0.7", bool(rr) and med <= 0.7 and not bad,
-                f"{med:.3g}")
+                f"{med:.3g}{floor}")
         if s == "original":
             need = int(np.ceil(0.9 * n))  # 27 of 30
             k = sum(r["smoother_median"] <= r["filter_median"] for r in ok)
@@ -293,12 +337,53 @@ def format_row(r: dict) -> str:
             f"{str(r['stop_reason'] or '-')[:12]:<12} {r['smoother_objective']:>11.5g} {r['filter_objective']:>11.5g} "
             f"{r['filter_rms']:>7.3g} {r['smoother_rms']:>7.3g} {r['rms_ratio']:>6.3f} "
             f"{r['filter_median']:>7.3g} {r['smoother_median']:>7.3g} {r['filter_p99']:>7.3g} {r['smoother_p99']:>7.3g} "
-            f"{r['p99_ratio']:>6.3f} {r['filter_seconds']:>6.2f} {r['smoother_seconds']:>7.2f}")
+            f"{r['p99_ratio']:>6.3f} {r.get('oracle_rms_ratio', float('nan')):>6.3f} "
+            f"{r['filter_seconds']:>6.2f} {r['smoother_seconds']:>7.2f}")
 
 
 HEADER = (f"{'seed':>4} {'setting':<9} {'conv':>4} {'iters':>5} {'stop':<12} {'F smoother':>11} {'F filter':>11} "
           f"{'rms f':>7} {'rms s':>7} {'ratio':>6} {'med f':>7} {'med s':>7} {'p99 f':>7} {'p99 s':>7} "
-          f"{'ratio':>6} {'t f s':>6} {'t sm s':>7}")
+          f"{'ratio':>6} {'floor':>6} {'t f s':>6} {'t sm s':>7}")
+
+#: what the parts of one study must share (:func:`merge_studies`)
+PART_SETTINGS = ("frames", "settings", "noise", "calibrated", "withheld_fraction")
+
+
+def merge_studies(paths: list[str]) -> dict:
+    """One trust-study report from parts run on separate cores (``--first-seed``): the parts'
+    rows joined and the acceptance lines recomputed over them. The parts must agree on every
+    one of :data:`PART_SETTINGS`, hold no outlier study, and no seed may repeat; otherwise
+    ``ValueError`` names the part and the setting."""
+    if len(paths) < 2:
+        raise ValueError(f"--merge needs at least two parts, got {len(paths)}")
+    parts = [(str(pth), json.loads(Path(pth).read_text(encoding="utf-8"))) for pth in paths]
+    first_path, first = parts[0]
+    rows: list[dict] = []
+    seen: dict[int, str] = {}
+    for pth, rep in parts:
+        if "trust" not in rep:
+            raise ValueError(f"{pth}: no cross-validation rows ('trust'): not a trust-study part")
+        if "outliers" in rep:
+            raise ValueError(f"{pth}: holds an outlier study; run the parts with --no-outliers")
+        for key in PART_SETTINGS:
+            a, b = first["settings"].get(key), rep["settings"].get(key)
+            if a != b:
+                raise ValueError(f"{pth}: settings.{key} = {b!r}, but {first_path} has {a!r}: "
+                                 "not parts of one study")
+        for seed in sorted({r["seed"] for r in rep["trust"]["rows"]}):
+            if seed in seen:
+                raise ValueError(f"{pth}: seed {seed} is also in {seen[seed]}")
+            seen[seed] = pth
+        rows += rep["trust"]["rows"]
+    rows.sort(key=lambda r: (r["seed"], r["setting"]))
+    settings = tuple(first["settings"]["settings"])
+    seconds = sum(rep["trust"]["seconds"] for _, rep in parts)
+    trust = dict(rows=rows, acceptance=acceptance(rows, settings), seconds=seconds)
+    merged_settings = dict(first["settings"], trials=len(seen), seeds=sorted(seen),
+                           parts=[pth for pth, _ in parts],
+                           command="merge of " + ", ".join(pth for pth, _ in parts))
+    return dict(settings=merged_settings, machine=first["machine"], trust=trust,
+                acceptance=trust["acceptance"], total_seconds=seconds)
 
 
 def format_outlier_row(r: dict) -> str:
@@ -323,13 +408,35 @@ def main(argv=None) -> dict:
     ap.add_argument("--outlier-frames", type=int, default=None,
                     help="frames of the hand in the outlier study (default: --frames)")
     ap.add_argument("--no-trust", action="store_true", help="only the outlier study")
+    ap.add_argument("--first-seed", type=int, default=0,
+                    help="the first seed (a part of a study on another core; join with --merge)")
+    ap.add_argument("--noise", type=float, default=None,
+                    help="the markers' noise, mm (default: the family's, 1 mm)")
+    ap.add_argument("--calibrated", action="store_true",
+                    help="constants held at their true values (a calibrated model), not estimated")
+    ap.add_argument("--merge", nargs="+", default=None, metavar="JSON",
+                    help="join the reports of parts run with --first-seed into --out; runs nothing")
     ap.add_argument("--out", default=str(ROOT / "bench" / "results" / "trust_study.json"))
     args = ap.parse_args(argv)
+    if args.merge:
+        try:
+            report = merge_studies(args.merge)
+        except (OSError, ValueError, KeyError) as exc:
+            ap.error(f"--merge: {exc}")
+        for row in report["trust"]["rows"]:
+            print(format_row(row))
+        return finish_report(report, report["acceptance"], args.out)
+    if args.noise is not None and not (np.isfinite(args.noise) and args.noise > 0):
+        ap.error(f"--noise must be a positive number of mm, got {args.noise}")
+    if args.trials < 1 or args.first_seed < 0:
+        ap.error(f"--trials must be >= 1 and --first-seed >= 0, got {args.trials} and {args.first_seed}")
     from run import machine  # bench/run.py: the same machine record
 
     t_all = time.perf_counter()
     settings = tuple(s for s in args.settings.split(",") if s)
+    seeds = list(range(args.first_seed, args.first_seed + args.trials))
     report: dict = dict(settings=dict(trials=args.trials, frames=args.frames, settings=settings,
+                                      seeds=seeds, noise=args.noise, calibrated=args.calibrated,
                                       withheld_fraction=WITHHELD_FRACTION,
                                       outlier_trials=0 if args.no_outliers else args.outlier_trials,
                                       command=" ".join([Path(sys.argv[0]).name] + (argv if argv is not None else sys.argv[1:]))),
@@ -338,8 +445,9 @@ def main(argv=None) -> dict:
         print("cross-validation study: 10% of the marker samples withheld; f = Gauss-Newton filter, "
               "s = default smoother; errors in mm, times in s")
         print(HEADER, flush=True)
-        trust = run_trust_study(args.trials, args.frames, settings, progress=True,
-                                partial=str(Path(args.out).with_suffix(".partial.jsonl")))
+        trust = run_trust_study(args.trials, args.frames, settings, seeds=seeds, progress=True,
+                                partial=str(Path(args.out).with_suffix(".partial.jsonl")),
+                                noise=args.noise, calibrated=args.calibrated)
         report["trust"] = trust
         print(f"({trust['seconds']:.0f} s for {args.trials} trials x {len(settings)} settings)")
     if not args.no_outliers:

@@ -177,3 +177,53 @@ def test_a_constant_far_from_its_prior_mean_is_named(arm, clean):
     for v in (math.nan, -1.0, 0.0):
         with pytest.raises(OptionError, match="prior_conflict_z"):
             SmootherConfig(prior_conflict_z=v)
+
+
+def test_trust_study_parts_merge_into_the_whole_study_and_report_the_noise_floor(tmp_path, capsys):
+    """``bench/trust_study.py --first-seed`` parts joined by ``--merge`` give the rows and the
+    acceptance lines of one run over the same seeds; parts of different studies, a repeated seed
+    and a part holding an outlier study are refused (naming the file). Every row carries the
+    noise-free truth's errors at the withheld samples: with 1 mm per axis their RMS is the
+    noise floor sqrt(3) mm (a seeded draw of ~10% of 40 x 21 samples: within 25%)."""
+    import json
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "bench"))
+    import trust_study as ts
+
+    common = ["--frames", "40", "--settings", "ratio50", "--calibrated", "--no-outliers"]
+    whole, p0, p1 = (str(tmp_path / f) for f in ("whole.json", "p0.json", "p1.json"))
+    ts.main(common + ["--trials", "2", "--out", whole])
+    ts.main(common + ["--trials", "1", "--first-seed", "1", "--out", p1])
+    ts.main(common + ["--trials", "1", "--first-seed", "0", "--out", p0])
+    merged = ts.main(["--merge", p1, p0, "--out", str(tmp_path / "merged.json")])
+    ref = json.loads(Path(whole).read_text())
+    keys = ("seed", "setting", "smoother_objective", "filter_objective", "filter_rms", "smoother_rms",
+            "oracle_rms", "oracle_rms_ratio", "iterations", "converged")
+    assert [{k: r[k] for k in keys} for r in merged["trust"]["rows"]] == \
+        [{k: r[k] for k in keys} for r in ref["trust"]["rows"]]
+    assert [(c["check"], c["holds"], c["measured"]) for c in merged["acceptance"]] == \
+        [(c["check"], c["holds"], c["measured"]) for c in ref["acceptance"]]
+    assert merged["settings"]["seeds"] == [0, 1] and merged["settings"]["calibrated"] is True
+    for r in ref["trust"]["rows"]:
+        assert r["noise"] == 1.0 and r["calibrated"] is True
+        assert r["oracle_rms"] == pytest.approx(math.sqrt(3.0), rel=0.25)
+        assert r["oracle_rms_ratio"] == pytest.approx(r["oracle_rms"] / r["filter_rms"])
+    assert any("the floor" in c["measured"] for c in ref["acceptance"])
+    with pytest.raises(ValueError, match="seed 0 is also in"):
+        ts.merge_studies([p0, whole])
+    other = tmp_path / "other.json"
+    rep = json.loads(Path(p1).read_text())
+    rep["settings"]["noise"] = 0.5
+    other.write_text(json.dumps(rep))
+    with pytest.raises(ValueError, match="other.json.*settings.noise"):
+        ts.merge_studies([p0, str(other)])
+    rep["settings"]["noise"] = None
+    rep["outliers"] = {"rows": []}
+    other.write_text(json.dumps(rep))
+    with pytest.raises(ValueError, match="outlier study"):
+        ts.merge_studies([p0, str(other)])
+    with pytest.raises(SystemExit):  # argparse: the message names --merge and the file
+        ts.main(["--merge", p0, str(tmp_path / "missing.json"), "--out", str(tmp_path / "x.json")])
+    assert "--merge" in capsys.readouterr().err
