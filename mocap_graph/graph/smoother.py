@@ -395,6 +395,7 @@ def _candidate_starts(problem: GraphProblem, names) -> tuple[list[_Start], dict[
     starts: list[_Start] = []
     failed: dict[str, str] = {}
     first: dict[bool, np.ndarray] = {}  # reverse -> the first pass's full states
+    second: dict[bytes, list[np.ndarray]] = {}  # constants -> the EKF pass with them fixed
 
     def first_pass(reverse: bool) -> np.ndarray:
         if reverse not in first:
@@ -419,12 +420,15 @@ def _candidate_starts(problem: GraphProblem, names) -> tuple[list[_Start], dict[
                 w = constants_of(first_pass(name == "reverse")) if problem.nWa else pr.x0[problem.w_idx].copy()
                 if problem.nPa == 0:
                     Xp = [np.zeros((Y.shape[0], 0)) for Y in problem.Ys]
+                elif w.tobytes() in second:  # same constants, same pass (no constants estimated:
+                    Xp = [x.copy() for x in second[w.tobytes()]]  # "two-pass" and "reverse" agree)
                 else:
                     x0 = pr.x0.copy()
                     x0[problem.w_idx] = w
                     pr1 = Priors(x0, pr.S0, pr.R, pr.V)
                     Xp = [np.ascontiguousarray(run_filter(m, Y, pr1, mode=1, ekf=True, config=fc).X[:, problem.p_idx])
                           for Y in problem.Ys]
+                    second[w.tobytes()] = Xp
             starts.append(_finite_start(name, Xp, w))
         except (MocapGraphError, np.linalg.LinAlgError, FloatingPointError, ValueError) as exc:
             failed[name] = f"{type(exc).__name__}: {exc}"
