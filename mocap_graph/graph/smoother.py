@@ -652,9 +652,11 @@ def prescreen(model: KinematicModel, Y: np.ndarray, rule: OutlierRejection | Non
         for x, y in pairs:
             ia, ib = pos[x], pos[int(y)]
             # on the data without spikes (a spike can hide a switch) and as measured (removing
-            # the spikes can leave a gap across which the switch is not clear)
-            st = (swapped_stretches(clean[ia], clean[ib], rule.swap_threshold)
-                  | swapped_stretches(P[ia], P[ib], rule.swap_threshold))
+            # the spikes can leave a gap across which the switch is not clear); without spikes
+            # in either marker the two are the same data
+            st = swapped_stretches(P[ia], P[ib], rule.swap_threshold)
+            if spikes[ia].any() or spikes[ib].any():
+                st |= swapped_stretches(clean[ia], clean[ib], rule.swap_threshold)
             if st.any():
                 mask[st, ia] = True
                 mask[st, ib] = True
