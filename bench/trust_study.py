@@ -63,12 +63,14 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
 
 import mocap_graph as mg  # noqa: E402
-from mocap_graph.simulate import five_finger_hand  # noqa: E402
+from mocap_graph.simulate import HandSetup, five_finger_hand  # noqa: E402
 from mocap_graph import validation as val  # noqa: E402
 
 #: name -> ratio of the compressed priors (everything else: the original's hand settings at 100 Hz)
 SETTINGS = {"ratio50": 50.0, "original": 1.0}
 WITHHELD_FRACTION = 0.10
+#: the family's marker noise (mm) when ``--noise`` is not given (HandSetup's default)
+FAMILY_NOISE = next(f.default for f in dataclasses.fields(HandSetup) if f.name == "position_noise")
 GLITCH_SIZES = (1e3, 1e6, 1e12)
 
 
@@ -113,7 +115,7 @@ def run_trial(seed: int, setting: str, n_frames: int, noise: float | None = None
     m, sim, priors = trial_data(seed, ratio, n_frames, noise, calibrated)
     Y_train, mask = val.withhold(m, sim.Y, WITHHELD_FRACTION, seed=10_000 + seed)
     row: dict = dict(seed=seed, setting=setting, ratio=ratio, frames=n_frames,
-                     noise=float(five_finger_hand().position_noise if noise is None else noise),
+                     noise=float(FAMILY_NOISE if noise is None else noise),
                      calibrated=bool(calibrated),
                      withheld=int(mask.sum()))
     t0 = time.perf_counter()
@@ -436,7 +438,8 @@ def main(argv=None) -> dict:
     settings = tuple(s for s in args.settings.split(",") if s)
     seeds = list(range(args.first_seed, args.first_seed + args.trials))
     report: dict = dict(settings=dict(trials=args.trials, frames=args.frames, settings=settings,
-                                      seeds=seeds, noise=args.noise, calibrated=args.calibrated,
+                                      seeds=seeds, noise=float(FAMILY_NOISE if args.noise is None else args.noise),
+                                      calibrated=args.calibrated,
                                       withheld_fraction=WITHHELD_FRACTION,
                                       outlier_trials=0 if args.no_outliers else args.outlier_trials,
                                       command=" ".join([Path(sys.argv[0]).name] + (argv if argv is not None else sys.argv[1:]))),

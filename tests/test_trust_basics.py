@@ -219,7 +219,7 @@ def test_trust_study_parts_merge_into_the_whole_study_and_report_the_noise_floor
     other.write_text(json.dumps(rep))
     with pytest.raises(ValueError, match="other.json.*settings.noise"):
         ts.merge_studies([p0, str(other)])
-    rep["settings"]["noise"] = None
+    rep["settings"]["noise"] = 1.0
     rep["outliers"] = {"rows": []}
     other.write_text(json.dumps(rep))
     with pytest.raises(ValueError, match="outlier study"):
