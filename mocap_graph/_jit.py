@@ -29,7 +29,7 @@ __all__ = ["check_kernel_cache", "compile_kernels", "kernel_cache_folder", "kern
 
 #: modules that define numba kernels (relative to the package folder)
 KERNEL_MODULES = ("kinematics.py", "residuals.py", "filters.py", "manifold.py", "graph/marginals.py",
-                  "graph/factors.py")
+                  "graph/factors.py", "graph/viterbi.py")
 #: hashed with the kernel modules: where the codes the kernels are handed are defined
 _HASHED_TOO = ("model.py",)
 _STAMP = "mocap_graph_kernels.sha256"

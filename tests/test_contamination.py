@@ -68,6 +68,47 @@ def test_swapped_stretches_finds_the_exchanged_frames():
     assert not swapped_stretches(a, b).any()
 
 
+def _viterbi_reference(keep, flip, switch, stay_cost):
+    """The swap search's two-state recursion (mocap_graph/graph/viterbi.py) in plain Python:
+    cost of each state so far, the previous state kept on a tie, then back-tracking."""
+    n = len(keep)
+    cost = [0.0, 0.0]
+    back = [(0, 1)]
+    for t in range(1, n):
+        c00, c10 = cost[0] + keep[t], cost[1] + flip[t] + switch[t]
+        c11, c01 = cost[1] + keep[t] + stay_cost, cost[0] + flip[t] + switch[t] + stay_cost
+        back.append((0 if c00 <= c10 else 1, 1 if c11 <= c01 else 0))
+        cost = [min(c00, c10), min(c11, c01)]
+    path = [0 if cost[0] <= cost[1] else 1]
+    for t in range(n - 1, 0, -1):
+        path.append(back[t][path[-1]])
+    return path[::-1]
+
+
+def test_two_state_viterbi_matches_the_plain_recursion():
+    from mocap_graph.graph.viterbi import two_state_viterbi
+
+    rng = np.random.default_rng(7)
+    for n in (1, 2, 3, 5, 17, 200):
+        for trial in range(12):
+            if trial % 2:  # exact ties: costs on a coarse grid, one switch cost
+                keep = rng.integers(0, 3, n) / 2.0
+                flip = rng.integers(0, 3, n) / 2.0
+                switch = np.where(rng.random(n) < 0.6, 0.5, np.inf)
+                stay = float(rng.choice([0.0, 0.5]))
+            else:
+                keep, flip = rng.random(n), rng.random(n)
+                switch = np.where(rng.random(n) < 0.3, rng.random(n) * 0.5, np.inf)
+                stay = 0.005
+            if trial == 4:
+                switch[:] = np.inf  # no switch anywhere: all kept
+            state = two_state_viterbi(keep, flip, switch, stay)
+            assert state.dtype == np.int8 and state.shape == (n,)
+            assert state.tolist() == _viterbi_reference(keep, flip, switch, stay), (n, trial)
+    # all equal costs: every comparison a tie, the path stays kept
+    assert two_state_viterbi(np.zeros(4), np.zeros(4), np.zeros(4), 0.0).tolist() == [0, 0, 0, 0]
+
+
 def test_prescreen_on_hand_finds_the_swaps():
     m, sim, pr, Y_bad, truth = _case("hand", 0, 1000, fraction=0.0)
     mask, swaps = prescreen(m, Y_bad)

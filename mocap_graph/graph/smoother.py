@@ -49,6 +49,7 @@ from .marginals import (
     conditionals_of,
     upper_covariance,
 )
+from .viterbi import two_state_viterbi
 
 __all__ = [
     "IterationRecord",
@@ -598,18 +599,7 @@ def swapped_stretches(Pa: np.ndarray, Pb: np.ndarray, threshold: float = 6.0,
     allow[:order] = False
     switch = np.where(allow, switch_cost, np.inf)
     n = len(v)
-    back = np.zeros((n, 2), dtype=np.int8)
-    cost0, cost1 = 0.0, 0.0
-    for t in range(1, n):
-        c00, c10 = cost0 + keep[t], cost1 + flip[t] + switch[t]
-        c11, c01 = cost1 + keep[t] + stay_cost, cost0 + flip[t] + switch[t] + stay_cost
-        back[t, 0] = 0 if c00 <= c10 else 1
-        back[t, 1] = 1 if c11 <= c01 else 0
-        cost0, cost1 = min(c00, c10), min(c11, c01)
-    state = np.zeros(n, dtype=np.int8)
-    state[-1] = 0 if cost0 <= cost1 else 1
-    for t in range(n - 1, 0, -1):
-        state[t - 1] = back[t, state[t]]
+    state = two_state_viterbi(keep, flip, switch, float(stay_cost))
     if state.sum() > n / 2:
         state = 1 - state
     # a frame where one of the two is missing takes the state of the last frame both were seen
