@@ -4,11 +4,13 @@
 What these tests hold (docs/method.md, 'Convergence'): the model decrease the stopping rule uses
 is the Gauss-Newton model's (``-½ gᵀδ``, against the gradient of the whole linear system); a
 reported convergence is real — when the smoother stops on ``rel_tol``, the full Gauss-Newton
-step from its answer changes the objective by at most ``rel_tol`` of it, and the answer is the
-optimum of a long plain (monotone) run; the nonmonotone line search returns the lowest iterate; a
-descent that has not converged says so (``stop_reason``, ``converged``, a warning). They do not
-hold that every trial converges within the cap: at ratio 1 the 200-frame hand needs 225
-iterations (cap 50), and on seed 1 (ratio 50) the smoother stops on ``rel_tol`` at a flat
+step from its answer changes the objective by at most ``rel_tol`` of it (with frames damped:
+no step along the undamped direction lowers it by more), and the answer is the optimum of a
+long plain (monotone) run; the nonmonotone line search returns the lowest iterate; a
+descent that has not converged says so (``stop_reason``, ``converged``, a warning); at ratio 1,
+where plain Gauss-Newton needs 225 iterations on the 200-frame hand, the trust regions per frame
+converge within the cap of 50. They do not hold that every trial converges within the cap: on
+seed 1 (ratio 50) the smoother stops on ``rel_tol`` at a flat
 stretch 2.8e-3 above a long plain run's objective (measured; docs/method.md, 'Convergence'), so
 the optimum test holds for seed 0 only.
 """
@@ -72,27 +74,44 @@ def test_same_optimum_as_a_long_plain_run(hand50):
     setup, sim, pr, res = hand50
     long = mg.smooth(setup.model, sim.Y, pr,
                      config=S.SmootherConfig(marginals=False, outliers=None, init=res.start,
-                                             max_iter=400, rel_tol=0.0, warn=False, nonmonotone=1))
+                                             max_iter=400, rel_tol=0.0, warn=False, nonmonotone=1,
+                                             frame_damping=False))
     assert res.info["n_outliers"] == 0  # clean data: the same problem as the plain run's
     # measured: 5.1e-6 relative above the long monotone run (287 iterations, gradient norm 5e-6)
-    # after 33 iterations (the monotone search with the decrease-only rule: 42)
+    # after 33 iterations of plain Gauss-Newton (the monotone search with the decrease-only rule:
+    # 42); with the trust regions per frame (the default) 39 iterations
     assert long.objective <= res.objective <= long.objective * (1 + 1e-5)
     assert long.gradient_norm < 1e-2 * res.gradient_norm + 1e-6
 
 
-def test_no_false_convergence_at_ratio_one():
-    # the original's settings: the old rule reported convergence here after 58 iterations at a
-    # gradient norm of 9.5; either a real convergence or an honest "not converged" with a warning
+def test_ratio_one_converges_within_the_cap_to_the_long_plain_runs_optimum():
+    # the original's settings: plain Gauss-Newton (frame_damping=False) needs far more than the
+    # cap of 50 iterations here (measured: 225); with a trust region per frame the default
+    # converges within the cap, and no higher than the long plain run
     setup, sim, pr = mg.simulate_five_finger_hand(FRAMES, seed=0, ratio=1.0)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", MocapGraphWarning)
         res = mg.smooth(setup.model, sim.Y, pr, config=S.SmootherConfig(marginals=False))
-    if res.stop_reason == S.STOP_REL_TOL:
-        change, F0 = _full_step_change(res)
-        assert change <= S.SmootherConfig().rel_tol * F0
-    else:
-        assert not res.converged
-        assert any("did not converge" in str(w.message) for w in caught)
+    assert res.converged and res.stop_reason == S.STOP_REL_TOL
+    assert not any("did not converge" in str(w.message) for w in caught)
+    assert any(h.damped_frames > 0 for h in res.history)
+    plain = mg.smooth(setup.model, sim.Y, pr, config=S.SmootherConfig(marginals=False, frame_damping=False,
+                                                                       max_iter=400, warn=False))
+    assert plain.iterations > S.SmootherConfig().max_iter
+    # the same optimum (as test_same_optimum_as_a_long_plain_run; measured: 1.3e-6 relative
+    # above the 400-iteration plain run, after 48 + 40 + 4 iterations in three descents between
+    # which hinge angles were unwrapped)
+    assert res.objective <= plain.objective * (1 + 1e-5)
+    tol = S.SmootherConfig().rel_tol
+    # the stopping rule's own guarantee with frames damped: no step along the undamped
+    # Gauss-Newton direction from the answer lowers F by more than rel_tol of it
+    p = res.problem
+    Xp = [e.X[:, p.p_idx] for e in res.estimates]
+    w = res.W[[list(res.model.constant_indices).index(j) for j in p.w_idx]]
+    F0 = p.objective(Xp, w)
+    dX, dw, _, _ = S.solve_linear(p, Xp, w)
+    lowest = min(p.objective(*p.retract(Xp, w, dX, dw, 0.5**k)) for k in range(31))
+    assert lowest >= F0 - tol * F0
 
 
 def test_model_decrease_is_the_gauss_newton_models():

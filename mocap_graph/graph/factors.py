@@ -487,7 +487,7 @@ class GraphProblem:
         return gtsam.JacobianFactor(W_KEY, np.ascontiguousarray(Jw), -e_w, gtsam.noiseModel.Unit.Create(self.nWa))
 
     def frame_factors(self, trial: int, Xp: np.ndarray, w: np.ndarray, start: int, stop: int,
-                      rhs: dict | None = None) -> list:
+                      rhs: dict | None = None, damping: np.ndarray | None = None) -> list:
         """``JacobianFactor`` s of frames ``start .. stop-1`` of a trial, linearised at (Xp, w).
 
         Frame ``t > 0`` has a Brownian factor ``[-L_Q⁻¹, L_Q⁻¹]`` on (X_{t-1}, X_t) and a
@@ -500,6 +500,10 @@ class GraphProblem:
         ``rhs``: the same Jacobians with other right-hand sides ``b = -rhs[...]`` instead of the
         residuals: ``{"meas": (T, nR), "brown": (T-1, nPa), "prior_c": (nPa,)}`` of this trial
         (the smoother's second solve for the geodesic acceleration).
+
+        ``damping``: the trial's per-frame Levenberg-Marquardt damping ``λ`` (T,); each frame
+        with ``λ_t > 0`` gets one more factor ``√(λ_t D_t) δX_t = 0``, ``D_t`` the Marquardt
+        diagonal of its information (:mod:`.trust_region`).
         """
         npa, nwa, nR = self.nPa, self.nWa, self.model.nR
         keys = self.frame_keys(trial)
@@ -539,6 +543,17 @@ class GraphProblem:
                 out.append(gtsam.JacobianFactor(int(keys[t]), lin.A_meas[i], W_KEY, lin.B_meas[i], b_meas[i], unit_m))
             else:
                 out.append(gtsam.JacobianFactor(int(keys[t]), lin.A_meas[i], b_meas[i], unit_m))
+        if damping is not None:
+            from .trust_region import marquardt_diagonal
+
+            n_frames = Xp.shape[0]
+            damped = start + np.flatnonzero(damping[start:stop] > 0)
+            if damped.size:
+                links = (damped > 0).astype(float) + (damped < n_frames - 1)
+                D = marquardt_diagonal(self, lin.A_meas[damped - start], links)
+                root = np.sqrt(damping[damped][:, None] * D)
+                zero = np.zeros(npa)
+                out += [gtsam.JacobianFactor(int(keys[k]), np.diag(r), zero, unit_b) for k, r in zip(damped, root)]
         return out
 
     def linearize(self, Xp_list: list[np.ndarray], w: np.ndarray) -> gtsam.GaussianFactorGraph:

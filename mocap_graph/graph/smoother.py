@@ -49,6 +49,7 @@ from .marginals import (
     conditionals_of,
     upper_covariance,
 )
+from .trust_region import frame_gains, update_damping
 from .viterbi import two_state_viterbi
 
 __all__ = [
@@ -164,7 +165,11 @@ class SmootherConfig:
     hand recording the iterations past 1e-6 move states by ~0.01 mm, 1% of their standard
     error); ``max_halvings`` (30) line-search halvings; ``nonmonotone`` (5): a step is accepted
     when ``F`` is at most the largest of the last ``nonmonotone`` accepted objectives (1: the
-    plain monotone line search); the answer is the lowest iterate.
+    plain monotone line search); the answer is the lowest iterate. ``frame_damping`` (True): a
+    Levenberg-Marquardt trust region per frame, for the frames whose share of ``F`` the
+    Gauss-Newton model mispredicts (:mod:`.trust_region`; at ratio 1 on the five-finger hand,
+    where a few frames cut every step, convergence within the cap instead of after hundreds of
+    iterations); False: plain Gauss-Newton with the line search.
 
     ``init`` (``"auto"``): where the iterations start. ``"auto"`` evaluates the true objective
     ``F`` at every start of :data:`STARTS` — the Gauss-Newton filter's own trajectory
@@ -229,6 +234,7 @@ class SmootherConfig:
     rotations: str = "manifold"
     acceleration: bool = False
     nonmonotone: int = 5
+    frame_damping: bool = True
     constants: str = "map"
     prior_conflict_z: float = 4.0
 
@@ -258,13 +264,15 @@ class SmootherConfig:
 @dataclass(frozen=True)
 class IterationRecord:
     """One Gauss-Newton iteration: objective after it, accepted step scale, largest state
-    change, and wall-clock seconds since the solve started."""
+    change, wall-clock seconds since the solve started, and how many frames had a trust region
+    (:mod:`.trust_region`)."""
 
     iteration: int
     objective: float
     step_scale: float
     max_change: float
     seconds: float
+    damped_frames: int = 0
 
 
 @dataclass(frozen=True, eq=False)
@@ -308,8 +316,8 @@ class SmootherResult:
 
     @property
     def stop_reason(self) -> str:
-        """Why the last descent stopped: :data:`STOP_REL_TOL`, :data:`STOP_NO_DESCENT` or
-        :data:`STOP_MAX_ITER` (not converged)."""
+        """Why the last descent stopped: :data:`STOP_REL_TOL`, :data:`STOP_NO_DESCENT`,
+        :data:`STOP_MAX_ITER` or :data:`STOP_UNWRAPPED` (the last two: not converged)."""
         return str(self.info.get("stop_reason", ""))
 
     @property
@@ -1023,6 +1031,9 @@ def _unwrap(problem: GraphProblem, Xp_list: list[np.ndarray]) -> tuple[list[np.n
 STOP_REL_TOL = "Gauss-Newton model decrease below rel_tol"
 STOP_NO_DESCENT = "no descent along the Gauss-Newton direction (a local minimum)"
 STOP_MAX_ITER = "iteration cap"
+STOP_UNWRAPPED = "hinge angles unwrapped after the last descent"
+#: descents at most per solve between which hinge angles are unwrapped (:meth:`_Run._descend`)
+UNWRAP_ROUNDS = 3
 
 
 def _check_X_init(problem: GraphProblem, X_init) -> None:
@@ -1146,7 +1157,11 @@ def solve_problem(problem: GraphProblem, config: SmootherConfig | None = None,
             "constants_prior_z": prior_z, "prior_conflict": conflict,
             "prescreened": screened, "swaps": swaps, "blame_changes": run.blame_changes,
         })
-        if not run.converged:
+        if not run.converged and run.stop == STOP_UNWRAPPED:
+            notes.insert(0, f"the smoother did not converge: hinge angles still jumped by 2π after "
+                            f"{UNWRAP_ROUNDS} descents (unwrapped, the answer was not descended from "
+                            "again); check the hinges' motion prior (R) against the data")
+        elif not run.converged:
             notes.insert(0, f"the smoother did not converge: it stopped at the {run.stop} "
                             f"({cfg.max_iter} iterations) with the objective still falling by more than "
                             f"rel_tol={cfg.rel_tol:g} of itself; raise max_iter, or check the model and priors")
@@ -1241,17 +1256,21 @@ class _Run:
         self.outliers_unsettled = False
 
     def _descend(self, Xp, w) -> None:
-        """Gauss-Newton on ``work``, unwrapping 2π jumps of hinge angles before and after."""
+        """Gauss-Newton on ``work``, unwrapping 2π jumps of hinge angles before and after; an
+        unwrapped answer is descended from again (at most :data:`UNWRAP_ROUNDS` descents: an
+        answer the last unwrapping still moved is not converged, :data:`STOP_UNWRAPPED`)."""
         Xp, _ = _unwrap(self.work, Xp)
-        for _ in range(2):
+        for _ in range(UNWRAP_ROUNDS):
             Xp, w, F, hist, stop = _gauss_newton(self.work, self.cfg, Xp, w)
             self.history += hist
             Xp, changed = _unwrap(self.work, Xp)
             if not changed:
                 break
             F = self.work.objective(Xp, w)
+        else:
+            stop = STOP_UNWRAPPED
         self.Xp, self.w, self.F, self.stop = Xp, w, F, stop
-        self.converged = stop != STOP_MAX_ITER
+        self.converged = stop not in (STOP_MAX_ITER, STOP_UNWRAPPED)
 
     def solve(self, Xp, w, outlier_rounds: bool = True) -> None:
         """Descend from (Xp, w). With outlier rejection (:class:`OutlierRejection`), if any
@@ -1371,50 +1390,61 @@ def model_decrease(chains: list[ConditionalChain | None], Rw: np.ndarray, dw: np
 
 
 def _gauss_newton(problem: GraphProblem, cfg: SmootherConfig, Xp, w):
-    """Gauss-Newton with a (non)monotone backtracking line search on ``F``; returns (Xp, w, F,
-    history, stop reason) of the lowest iterate.
+    """Gauss-Newton with a trust region per frame and a (non)monotone backtracking line search on
+    ``F``; returns (Xp, w, F, history, stop reason) of the lowest iterate.
 
-    A step ``s δ`` (s = 1, ½, ¼, …) is accepted when ``F`` is at most the largest of the last
-    ``cfg.nonmonotone`` accepted objectives (1: the plain monotone search; Grippo, Lampariello
-    and Lucidi 1986). Converged when the model decrease of the full step
-    (:func:`model_decrease`) is at most ``rel_tol · max(1, |F|)`` and the full step changes
-    ``F`` by no more than that (docs/method.md, 'Convergence')."""
+    Each iteration solves the Gauss-Newton system with every frame's Levenberg-Marquardt damping
+    ``λ_t`` (:mod:`.trust_region`; ``cfg.frame_damping``): no frame is damped until the full
+    step mispredicts its share of ``F``. A step ``s δ`` (s = 1, ½, ¼, …) is accepted when ``F``
+    is at most the largest of the last ``cfg.nonmonotone`` accepted objectives (1: the plain
+    monotone search; Grippo, Lampariello and Lucidi 1986) — while frames are damped, at most the
+    current ``F`` (the gain ratios compare with it). Converged when the model decrease of the
+    full step (:func:`model_decrease`) is at most ``rel_tol · max(1, |F|)`` and the full step
+    changes ``F`` by no more than that; with frames damped, also no step along the undamped
+    Gauss-Newton direction may lower ``F`` by more than that (such a step is taken and the
+    iterations go on) (docs/method.md, 'Convergence')."""
     t1 = time.perf_counter()
     F = problem.objective(Xp, w)
     best_F, best_X, best_w = F, Xp, w
     recent = [F]
     history: list[IterationRecord] = []
+    lam = [np.zeros(X.shape[0]) for X in Xp] if cfg.frame_damping and problem.nPa else None
     stop = STOP_REL_TOL if cfg.max_iter == 0 else STOP_MAX_ITER
-    for it in range(1, cfg.max_iter + 1):
-        dX, dw, chains, Rw = solve_linear(problem, Xp, w)
+    it = 0
+    while it < cfg.max_iter:
+        it += 1
+        damped = lam is not None and any(L.any() for L in lam)
+        dX, dw, chains, Rw = solve_linear(problem, Xp, w, damping=lam if damped else None)
         pred = model_decrease(chains, Rw, dw)
-        acc = geodesic_acceleration(problem, Xp, w, dX, dw) if cfg.acceleration else None
+        acc = geodesic_acceleration(problem, Xp, w, dX, dw) if cfg.acceleration and not damped else None
         if acc is not None:
             aX, aw = acc
             size_d = np.sqrt(sum(float(np.sum(d**2)) for d in dX) + float(dw @ dw))
             size_a = np.sqrt(sum(float(np.sum(a**2)) for a in aX) + float(aw @ aw))
             if not 2.0 * size_a <= ACCEL_ALPHA * size_d:
                 acc = None
-        ref = max(recent[-int(cfg.nonmonotone):])
-        s = 1.0
-        accepted = False
-        F_full = float("inf")
-        for _ in range(cfg.max_halvings + 1):
-            if acc is None:
-                Xn, wn = problem.retract(Xp, w, dX, dw, s)
-            else:  # along the parabola t δ + ½ t² a
-                Xn, wn = problem.retract(Xp, w, [s * d + 0.5 * s * s * a for d, a in zip(dX, aX)],
-                                         s * dw + 0.5 * s * s * aw, 1.0)
-            with np.errstate(all="ignore"):
-                Fn = problem.objective(Xn, wn)
-            if s == 1.0 and np.isfinite(Fn):
-                F_full = Fn
-            if Fn <= ref:
-                accepted = True
-                break
-            s *= 0.5
+        ref = F if damped else max(recent[-int(cfg.nonmonotone):])
+        s, accepted, F_full, Xn, wn, Fn = _line_search(problem, cfg, Xp, w, dX, dw, acc, ref)
+        if lam is not None and (damped or not F_full < F):
+            before = [L.copy() for L in lam]
+            update_damping(lam, frame_gains(problem, Xp, w, dX, dw), F_full < F, max(1.0, abs(F)))
+            regrown = any(not np.array_equal(a, b) and (b > a).any() for a, b in zip(before, lam))
+        else:
+            regrown = False
         tol = cfg.rel_tol * max(1.0, abs(best_F))
         if not accepted:
+            if regrown:
+                continue  # try again with the mispredicted frames damped
+            if damped and it < cfg.max_iter:
+                it += 1
+                found, s, Xn, wn, Fn = _undamped_descent(problem, cfg, Xp, w, F - tol)
+                if found:
+                    Xp, w, F = Xn, wn, Fn
+                    recent.append(F)
+                    if F < best_F:
+                        best_F, best_X, best_w = F, Xp, w
+                    history.append(IterationRecord(it, F, s, 0.0, time.perf_counter() - t1, 0))
+                    continue
             stop = STOP_REL_TOL if pred <= tol else STOP_NO_DESCENT
             break
         change = max([float(np.abs(d).max()) if d.size else 0.0 for d in dX] + [float(np.abs(dw).max()) if dw.size else 0.0]) * s
@@ -1423,20 +1453,68 @@ def _gauss_newton(problem: GraphProblem, cfg: SmootherConfig, Xp, w):
         recent.append(F)
         if F < best_F:
             best_F, best_X, best_w = F, Xp, w
-        rec = IterationRecord(it, F, s, change, time.perf_counter() - t1)
+        n_damped = int(sum(np.count_nonzero(L) for L in lam)) if damped and lam is not None else 0
+        rec = IterationRecord(it, F, s, change, time.perf_counter() - t1, n_damped)
         history.append(rec)
         if cfg.verbose:
             print(f"  smoother iteration {it:3d}: objective {F:.10g}  step {s:.3g}  model decrease {pred:.3g}  "
-                  f"max change {change:.3g}  {rec.seconds:.2f} s", file=sys.stderr)
+                  f"max change {change:.3g}  damped frames {n_damped}  {rec.seconds:.2f} s", file=sys.stderr)
         if callable(cfg.callback):
             cfg.callback(rec)
         # converged only when the model's full step gains nothing and does not hurt either:
         # a small decrease of F after a cut step, or in a stretch where the iterations slow
         # down, says nothing about the distance to the optimum (docs/method.md, 'Convergence')
         if pred <= tol and abs(F_full - F_old) <= tol:
-            stop = STOP_REL_TOL
-            break
+            if not damped:
+                stop = STOP_REL_TOL
+                break
+            # the damped model has nothing left to gain: neither may the undamped direction (its
+            # solve and step count as an iteration)
+            if it >= cfg.max_iter:
+                break
+            it += 1
+            lower, s, Xn, wn, Fn = _undamped_descent(problem, cfg, Xp, w, F - tol)
+            if not lower:
+                stop = STOP_REL_TOL
+                break
+            Xp, w, F = Xn, wn, Fn
+            recent.append(F)
+            if F < best_F:
+                best_F, best_X, best_w = F, Xp, w
+            history.append(IterationRecord(it, F, s, 0.0, time.perf_counter() - t1, 0))
     return best_X, best_w, best_F, history, stop
+
+
+def _undamped_descent(problem: GraphProblem, cfg: SmootherConfig, Xp, w, ref: float):
+    """The undamped Gauss-Newton direction with the line search to ``F ≤ ref``: ``(found, s,
+    Xn, wn, Fn)``."""
+    dX, dw, _, _ = solve_linear(problem, Xp, w)
+    s, found, _, Xn, wn, Fn = _line_search(problem, cfg, Xp, w, dX, dw, None, ref)
+    return found, s, Xn, wn, Fn
+
+
+def _line_search(problem: GraphProblem, cfg: SmootherConfig, Xp, w, dX, dw, acc, ref: float):
+    """Backtracking along ``s δ`` (or the parabola ``s δ + ½ s² a`` with the geodesic
+    acceleration ``acc``), s = 1, ½, …, ``cfg.max_halvings`` times at most, until ``F ≤ ref``.
+    Returns ``(s, accepted, F of the full step (inf when not finite), Xn, wn, Fn)``."""
+    s = 1.0
+    F_full = float("inf")
+    Xn, wn, Fn = Xp, w, float("inf")
+    for _ in range(cfg.max_halvings + 1):
+        if acc is None:
+            Xn, wn = problem.retract(Xp, w, dX, dw, s)
+        else:
+            aX, aw = acc
+            Xn, wn = problem.retract(Xp, w, [s * d + 0.5 * s * s * a for d, a in zip(dX, aX)],
+                                     s * dw + 0.5 * s * s * aw, 1.0)
+        with np.errstate(all="ignore"):
+            Fn = problem.objective(Xn, wn)
+        if s == 1.0 and np.isfinite(Fn):
+            F_full = Fn
+        if Fn <= ref:
+            return s, True, F_full, Xn, wn, Fn
+        s *= 0.5
+    return s, False, F_full, Xn, wn, Fn
 
 
 def _gradient_norm(problem: GraphProblem, Xp_list: list[np.ndarray], w: np.ndarray, chunk: int = CHUNK) -> float:
@@ -1550,7 +1628,7 @@ def _singular(where: str, exc: RuntimeError) -> Exception:
         "for double precision; check them (docs/priors.md)")
 
 def solve_linear(problem: GraphProblem, Xp: list[np.ndarray], w: np.ndarray, chunk: int = CHUNK,
-                 rhs: dict | None = None):
+                 rhs: dict | None = None, damping: list[np.ndarray] | None = None):
     """One Gauss-Newton linear solve at (Xp, w), eliminating chunk by chunk.
 
     Per trial, frames are linearised ``chunk`` at a time and eliminated in time order with
@@ -1558,6 +1636,9 @@ def solve_linear(problem: GraphProblem, Xp: list[np.ndarray], w: np.ndarray, chu
     constants — is carried into the next chunk. The factors left on the constants by every trial
     and the constants' prior are eliminated last. Back-substitution runs over the kept
     conditionals (:mod:`.marginals`).
+
+    ``damping``: per trial, the frames' Levenberg-Marquardt damping ``λ`` (T_i,) or None
+    (:mod:`.trust_region`; the chains then factorise the damped system).
 
     Returns ``(dX list of (T_i, nPa), dW (nWa,), chains (one ConditionalChain per trial, None
     without frame variables), R_w (nWa, nWa))``.
@@ -1591,7 +1672,8 @@ def solve_linear(problem: GraphProblem, Xp: list[np.ndarray], w: np.ndarray, chu
                 g.push_back(boundary)
             # frame a's factor was consumed with X_{a-1} in the previous chunk; frame b's factor
             # is needed here because it holds the Brownian link from X_{b-1}
-            for f in problem.frame_factors(i, X, w, 0 if a == 0 else a + 1, min(b + 1, T), _trial_rhs(rhs, i)):
+            for f in problem.frame_factors(i, X, w, 0 if a == 0 else a + 1, min(b + 1, T), _trial_rhs(rhs, i),
+                                           None if damping is None else damping[i]):
                 g.add(f)
             o = gtsam.Ordering()
             for t in range(a, b):
