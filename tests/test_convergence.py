@@ -150,3 +150,23 @@ def test_integer_options_reject_nan():
     # a NaN integer option was a bare ValueError from int(nan)
     with pytest.raises(OptionError, match="max_iter"):
         S.SmootherConfig(max_iter=float("nan"))
+
+
+def test_an_answer_the_last_unwrapping_moved_is_not_converged(monkeypatch):
+    # every unwrapping "moves" the answer: descents are repeated UNWRAP_ROUNDS times, then the
+    # result says it did not converge (the unwrapped answer was not descended from)
+    setup, sim, pr = mg.simulate_five_finger_hand(30, seed=1, ratio=50.0)
+    calls = []
+
+    def always_moved(problem, Xp_list):
+        calls.append(1)
+        return Xp_list, True
+
+    monkeypatch.setattr(S, "_unwrap", always_moved)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", MocapGraphWarning)
+        res = mg.smooth(setup.model, sim.Y, pr, config=S.SmootherConfig(marginals=False, outliers=None,
+                                                                         init="filter"))
+    assert res.stop_reason == S.STOP_UNWRAPPED and not res.converged
+    assert len(calls) == 1 + S.UNWRAP_ROUNDS  # before the first descent, after each
+    assert any("2π" in str(w.message) and "did not converge" in str(w.message) for w in caught)
