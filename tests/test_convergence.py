@@ -98,9 +98,9 @@ def test_ratio_one_converges_within_the_cap_to_the_long_plain_runs_optimum():
     plain = mg.smooth(setup.model, sim.Y, pr, config=S.SmootherConfig(marginals=False, frame_damping=False,
                                                                        max_iter=400, warn=False))
     assert plain.iterations > S.SmootherConfig().max_iter
-    # the same optimum (as test_same_optimum_as_a_long_plain_run; measured: 1.3e-6 relative
-    # above the 400-iteration plain run, after 48 + 40 + 4 iterations in three descents between
-    # which hinge angles were unwrapped)
+    # the same optimum (as test_same_optimum_as_a_long_plain_run; measured: 3e-8 relative above
+    # the 400-iteration plain run, after 46 + 28 + 13 iterations in three descents between which
+    # hinge angles were unwrapped)
     assert res.objective <= plain.objective * (1 + 1e-5)
     tol = S.SmootherConfig().rel_tol
     # the stopping rule's own guarantee with frames damped: no step along the undamped

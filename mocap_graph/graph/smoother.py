@@ -1033,7 +1033,7 @@ STOP_NO_DESCENT = "no descent along the Gauss-Newton direction (a local minimum)
 STOP_MAX_ITER = "iteration cap"
 STOP_UNWRAPPED = "hinge angles unwrapped after the last descent"
 #: descents at most per solve between which hinge angles are unwrapped (:meth:`_Run._descend`)
-UNWRAP_ROUNDS = 3
+UNWRAP_ROUNDS = 8
 
 
 def _check_X_init(problem: GraphProblem, X_init) -> None:
