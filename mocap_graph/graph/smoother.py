@@ -1428,60 +1428,55 @@ def _gauss_newton(problem: GraphProblem, cfg: SmootherConfig, Xp, w):
         if lam is not None and (damped or not F_full < F):
             before = [L.copy() for L in lam]
             update_damping(lam, frame_gains(problem, Xp, w, dX, dw), F_full < F, max(1.0, abs(F)))
-            regrown = any(not np.array_equal(a, b) and (b > a).any() for a, b in zip(before, lam))
+            regrown = any((b > a).any() for a, b in zip(before, lam))
         else:
             regrown = False
         tol = cfg.rel_tol * max(1.0, abs(best_F))
         if not accepted:
             if regrown:
                 continue  # try again with the mispredicted frames damped
-            if damped and it < cfg.max_iter:
-                it += 1
-                found, s, Xn, wn, Fn = _undamped_descent(problem, cfg, Xp, w, F - tol)
-                if found:
-                    Xp, w, F = Xn, wn, Fn
-                    recent.append(F)
-                    if F < best_F:
-                        best_F, best_X, best_w = F, Xp, w
-                    history.append(IterationRecord(it, F, s, 0.0, time.perf_counter() - t1, 0))
-                    continue
-            stop = STOP_REL_TOL if pred <= tol else STOP_NO_DESCENT
-            break
-        change = max([float(np.abs(d).max()) if d.size else 0.0 for d in dX] + [float(np.abs(dw).max()) if dw.size else 0.0]) * s
-        F_old = F
-        Xp, w, F = Xn, wn, Fn
-        recent.append(F)
-        if F < best_F:
-            best_F, best_X, best_w = F, Xp, w
-        n_damped = int(sum(np.count_nonzero(L) for L in lam)) if damped and lam is not None else 0
-        rec = IterationRecord(it, F, s, change, time.perf_counter() - t1, n_damped)
-        history.append(rec)
-        if cfg.verbose:
-            print(f"  smoother iteration {it:3d}: objective {F:.10g}  step {s:.3g}  model decrease {pred:.3g}  "
-                  f"max change {change:.3g}  damped frames {n_damped}  {rec.seconds:.2f} s", file=sys.stderr)
-        if callable(cfg.callback):
-            cfg.callback(rec)
-        # converged only when the model's full step gains nothing and does not hurt either:
-        # a small decrease of F after a cut step, or in a stretch where the iterations slow
-        # down, says nothing about the distance to the optimum (docs/method.md, 'Convergence')
-        if pred <= tol and abs(F_full - F_old) <= tol:
-            if not damped:
-                stop = STOP_REL_TOL
+            stop_here = STOP_REL_TOL if pred <= tol else STOP_NO_DESCENT
+            if not damped or it >= cfg.max_iter:
+                stop = stop_here
                 break
-            # the damped model has nothing left to gain: neither may the undamped direction (its
-            # solve and step count as an iteration)
-            if it >= cfg.max_iter:
-                break
-            it += 1
-            lower, s, Xn, wn, Fn = _undamped_descent(problem, cfg, Xp, w, F - tol)
-            if not lower:
-                stop = STOP_REL_TOL
-                break
+        else:
+            change = max([float(np.abs(d).max()) if d.size else 0.0 for d in dX] + [float(np.abs(dw).max()) if dw.size else 0.0]) * s
+            F_old = F
             Xp, w, F = Xn, wn, Fn
             recent.append(F)
             if F < best_F:
                 best_F, best_X, best_w = F, Xp, w
-            history.append(IterationRecord(it, F, s, 0.0, time.perf_counter() - t1, 0))
+            n_damped = int(sum(np.count_nonzero(L) for L in lam)) if damped and lam is not None else 0
+            rec = IterationRecord(it, F, s, change, time.perf_counter() - t1, n_damped)
+            history.append(rec)
+            if cfg.verbose:
+                print(f"  smoother iteration {it:3d}: objective {F:.10g}  step {s:.3g}  model decrease {pred:.3g}  "
+                      f"max change {change:.3g}  damped frames {n_damped}  {rec.seconds:.2f} s", file=sys.stderr)
+            if callable(cfg.callback):
+                cfg.callback(rec)
+            # converged only when the model's full step gains nothing and does not hurt either:
+            # a small decrease of F after a cut step, or in a stretch where the iterations slow
+            # down, says nothing about the distance to the optimum (docs/method.md, 'Convergence')
+            if not (pred <= tol and abs(F_full - F_old) <= tol):
+                continue
+            if not damped:
+                stop = STOP_REL_TOL
+                break
+            if it >= cfg.max_iter:
+                break
+            stop_here = STOP_REL_TOL
+        # frames are damped and the damped step has nothing left to give: neither may the
+        # undamped direction (its solve and step count as an iteration)
+        it += 1
+        found, s, Xn, wn, Fn = _undamped_descent(problem, cfg, Xp, w, F - tol)
+        if not found:
+            stop = stop_here
+            break
+        Xp, w, F = Xn, wn, Fn
+        recent.append(F)
+        if F < best_F:
+            best_F, best_X, best_w = F, Xp, w
+        history.append(IterationRecord(it, F, s, 0.0, time.perf_counter() - t1, 0))
     return best_X, best_w, best_F, history, stop
 
 
