@@ -29,6 +29,7 @@ from numba import njit
 from scipy.linalg.lapack import dtrtri
 
 __all__ = [
+    "ChainBuilder",
     "ConditionalBlock",
     "ConditionalChain",
     "back_substitute",
@@ -64,25 +65,69 @@ class ConditionalChain:
         return int(self.R.shape[0])
 
 
+class ChainBuilder:
+    """The arrays of a :class:`ConditionalChain` of frames ``keys`` (time order), filled one
+    conditional at a time (any order): from :class:`ConditionalBlock` s (:meth:`add_block`) or
+    straight from an eliminated ``gtsam.GaussianBayesNet`` (:meth:`add_bayes_net`, one call per
+    conditional into its ``[R S d]``, without the intermediate blocks)."""
+
+    def __init__(self, keys, n: int, w_key: int | None, nW: int) -> None:
+        T = len(keys)
+        self.pos = {int(k): i for i, k in enumerate(keys)}
+        self.n, self.w_key, self.nW = n, w_key, nW
+        self.R = np.zeros((T, n, n))
+        self.S = np.zeros((T, n, n))
+        self.U = np.zeros((T, n, nW))
+        self.d = np.zeros((T, n))
+
+    def _separator(self, i: int, key: int, sk: int, blk: np.ndarray) -> None:
+        if self.w_key is not None and sk == self.w_key:
+            self.U[i] = blk
+        else:
+            assert self.pos.get(sk) == i + 1, f"separator {sk} of frame {key} is not the next frame"
+            self.S[i] = blk
+
+    def add_block(self, c: ConditionalBlock) -> None:
+        i = self.pos[c.key]
+        self.R[i] = c.R
+        self.d[i] = c.d
+        for sk, blk in zip(c.sep, c.S):
+            self._separator(i, c.key, sk, blk)
+
+    def add_bayes_net(self, bn) -> None:
+        """Every conditional of ``bn`` (one frontal frame each, separators: the next frame
+        and/or the constants). ``augmentedJacobianUnweighted()`` is ``[R S d]`` as stored,
+        a copy, with the separator blocks contiguous in key order."""
+        n, nW, w_key = self.n, self.nW, self.w_key
+        for j in range(bn.size()):
+            c = bn.at(j)
+            keys = c.keys()
+            key = int(keys[0])
+            i = self.pos[key]
+            Ab = c.augmentedJacobianUnweighted()
+            self.R[i] = Ab[:, :n]
+            self.d[i] = Ab[:, -1]
+            col = n
+            for sk in keys[1:]:
+                if w_key is not None and sk == w_key:
+                    self.U[i] = Ab[:, col:col + nW]
+                    col += nW
+                else:
+                    assert self.pos.get(sk) == i + 1, f"separator {sk} of frame {key} is not the next frame"
+                    self.S[i] = Ab[:, col:col + n]
+                    col += n
+            assert col == Ab.shape[1] - 1, "separator dimensions do not add up"
+
+    def chain(self) -> ConditionalChain:
+        return ConditionalChain(self.R, self.S, self.U, self.d)
+
+
 def chain_from_blocks(blocks: list[ConditionalBlock], keys, n: int, w_key: int | None, nW: int) -> ConditionalChain:
     """Arrange conditionals (any order) of frames ``keys`` (time order) into a chain."""
-    T = len(keys)
-    pos = {int(k): i for i, k in enumerate(keys)}
-    R = np.zeros((T, n, n))
-    S = np.zeros((T, n, n))
-    U = np.zeros((T, n, nW))
-    d = np.zeros((T, n))
+    b = ChainBuilder(keys, n, w_key, nW)
     for c in blocks:
-        i = pos[c.key]
-        R[i] = c.R
-        d[i] = c.d
-        for sk, blk in zip(c.sep, c.S):
-            if w_key is not None and sk == w_key:
-                U[i] = blk
-            else:
-                assert pos.get(sk) == i + 1, f"separator {sk} of frame {c.key} is not the next frame"
-                S[i] = blk
-    return ConditionalChain(R, S, U, d)
+        b.add_block(c)
+    return b.chain()
 
 
 def conditionals_of(bn, dims: dict[int, int]) -> list[ConditionalBlock]:
