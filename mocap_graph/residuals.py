@@ -120,7 +120,7 @@ def _residual_into(y, x, parent, joint, axis, x_start, x_end, coupling, coupling
     return nX
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _residual_batch(Y, X, parent, joint, axis, x_start, x_end, coupling, coupling_table, sens_seg,
                     sens_type, y_start, r_start, nR, col_of, col_end, with_jac):
     """Residuals (T, nR), predictions (T, nY) and, if ``with_jac``, Jacobians (T, nR, nC) for

@@ -129,6 +129,21 @@ class Linearization:
 
 
 @dataclass(eq=False)
+class FrameBlock:
+    """Frames ``start .. stop-1`` of a trial linearised (:meth:`GraphProblem.linearize_frames`):
+    the measurement rows ``lin`` and, with frame variables, the Brownian residuals ``e_brown``
+    and blocks ``A_prev``, ``A_next`` of the links from frame ``max(start, 1) - 1`` on."""
+
+    trial: int
+    start: int
+    stop: int
+    lin: Linearization
+    e_brown: np.ndarray | None
+    A_prev: np.ndarray | None
+    A_next: np.ndarray | None
+
+
+@dataclass(eq=False)
 class GraphProblem:
     """One subject: a model, priors, ``mode`` and one or more trials sharing the constants.
 
@@ -505,11 +520,25 @@ class GraphProblem:
         with ``λ_t > 0`` gets one more factor ``√(λ_t D_t) δX_t = 0``, ``D_t`` the Marquardt
         diagonal of its information (:mod:`.trust_region`).
         """
-        npa, nwa, nR = self.nPa, self.nWa, self.model.nR
-        keys = self.frame_keys(trial)
+        return self.factors_of(self.linearize_frames(trial, Xp, w, start, stop), Xp, w, rhs, damping)
+
+    def linearize_frames(self, trial: int, Xp: np.ndarray, w: np.ndarray, start: int, stop: int) -> FrameBlock:
+        """The numerical part of :meth:`frame_factors` (no GTSAM objects: compiled kernels and
+        NumPy, so it can run in another thread while GTSAM eliminates the previous block)."""
         sc, M = self._whiten[trial]
         wh = (None if sc is None else sc[start:stop], None if M is None else M[start:stop])
         lin = self.evaluate_block(self.Ys[trial][start:stop], wh, Xp[start:stop], w)
+        if self.nPa == 0:
+            return FrameBlock(trial, start, stop, lin, None, None, None)
+        first = max(start, 1)
+        return FrameBlock(trial, start, stop, lin, *self.brownian(Xp[first - 1:stop], jacobian=True))
+
+    def factors_of(self, fb: FrameBlock, Xp: np.ndarray, w: np.ndarray, rhs: dict | None = None,
+                   damping: np.ndarray | None = None) -> list:
+        """The ``JacobianFactor`` s of :meth:`frame_factors` from its :meth:`linearize_frames`."""
+        npa, nwa, nR = self.nPa, self.nWa, self.model.nR
+        trial, start, stop, lin = fb.trial, fb.start, fb.stop, fb.lin
+        keys = self.frame_keys(trial)
         unit_m = gtsam.noiseModel.Unit.Create(nR)
         if npa == 0:
             e_m = lin.e_meas if rhs is None else rhs["meas"][start:stop]
@@ -518,7 +547,7 @@ class GraphProblem:
         b_meas = -lin.e_meas if rhs is None else -rhs["meas"][start:stop]
         first = max(start, 1)
         # frames first..stop-1
-        e_brown, A_prev, A_next = self.brownian(Xp[first - 1:stop], jacobian=True)
+        e_brown, A_prev, A_next = fb.e_brown, fb.A_prev, fb.A_next
         b_brown = -e_brown if rhs is None else -rhs["brown"][first - 1:stop - 1]
         unit_b = gtsam.noiseModel.Unit.Create(npa)
         if start == 0:

@@ -29,7 +29,9 @@ from __future__ import annotations
 import sys
 import time
 import warnings
+from contextlib import closing
 from dataclasses import dataclass, field, replace
+from functools import partial
 
 import gtsam
 import numpy as np
@@ -42,13 +44,13 @@ from ..priors import Priors
 from ..results import Estimate
 from .factors import W_KEY, GraphProblem, RobustLoss
 from .marginals import (
+    ChainBuilder,
     ConditionalChain,
     back_substitute,
     chain_covariances,
-    chain_from_blocks,
-    conditionals_of,
     upper_covariance,
 )
+from .overlap import prefetched
 from .trust_region import frame_gains, update_damping
 from .viterbi import two_state_viterbi
 
@@ -169,7 +171,9 @@ class SmootherConfig:
     Levenberg-Marquardt trust region per frame, for the frames whose share of ``F`` the
     Gauss-Newton model mispredicts (:mod:`.trust_region`; at ratio 1 on the five-finger hand,
     where a few frames cut every step, convergence within the cap instead of after hundreds of
-    iterations); False: plain Gauss-Newton with the line search.
+    iterations); False: plain Gauss-Newton with the line search. ``overlap`` (True): each solve
+    linearises the next block of frames in a second thread while GTSAM eliminates the current
+    one (:mod:`.overlap`; the same numbers either way, one thread with False).
 
     ``init`` (``"auto"``): where the iterations start. ``"auto"`` evaluates the true objective
     ``F`` at every start of :data:`STARTS` — the Gauss-Newton filter's own trajectory
@@ -235,6 +239,7 @@ class SmootherConfig:
     acceleration: bool = False
     nonmonotone: int = 5
     frame_damping: bool = True
+    overlap: bool = True
     constants: str = "map"
     prior_conflict_z: float = 4.0
 
@@ -1414,7 +1419,7 @@ def _gauss_newton(problem: GraphProblem, cfg: SmootherConfig, Xp, w):
     while it < cfg.max_iter:
         it += 1
         damped = lam is not None and any(L.any() for L in lam)
-        dX, dw, chains, Rw = solve_linear(problem, Xp, w, damping=lam if damped else None)
+        dX, dw, chains, Rw = solve_linear(problem, Xp, w, damping=lam if damped else None, overlap=cfg.overlap)
         pred = model_decrease(chains, Rw, dw)
         acc = geodesic_acceleration(problem, Xp, w, dX, dw) if cfg.acceleration and not damped else None
         if acc is not None:
@@ -1483,7 +1488,7 @@ def _gauss_newton(problem: GraphProblem, cfg: SmootherConfig, Xp, w):
 def _undamped_descent(problem: GraphProblem, cfg: SmootherConfig, Xp, w, ref: float):
     """The undamped Gauss-Newton direction with the line search to ``F ≤ ref``: ``(found, s,
     Xn, wn, Fn)``."""
-    dX, dw, _, _ = solve_linear(problem, Xp, w)
+    dX, dw, _, _ = solve_linear(problem, Xp, w, overlap=cfg.overlap)
     s, found, _, Xn, wn, Fn = _line_search(problem, cfg, Xp, w, dX, dw, None, ref)
     return found, s, Xn, wn, Fn
 
@@ -1623,7 +1628,7 @@ def _singular(where: str, exc: RuntimeError) -> Exception:
         "for double precision; check them (docs/priors.md)")
 
 def solve_linear(problem: GraphProblem, Xp: list[np.ndarray], w: np.ndarray, chunk: int = CHUNK,
-                 rhs: dict | None = None, damping: list[np.ndarray] | None = None):
+                 rhs: dict | None = None, damping: list[np.ndarray] | None = None, overlap: bool = True):
     """One Gauss-Newton linear solve at (Xp, w), eliminating chunk by chunk.
 
     Per trial, frames are linearised ``chunk`` at a time and eliminated in time order with
@@ -1633,13 +1638,14 @@ def solve_linear(problem: GraphProblem, Xp: list[np.ndarray], w: np.ndarray, chu
     conditionals (:mod:`.marginals`).
 
     ``damping``: per trial, the frames' Levenberg-Marquardt damping ``λ`` (T_i,) or None
-    (:mod:`.trust_region`; the chains then factorise the damped system).
+    (:mod:`.trust_region`; the chains then factorise the damped system). ``overlap``: linearise
+    the next chunk in a second thread while GTSAM eliminates this one (:mod:`.overlap`; the same
+    numbers either way).
 
     Returns ``(dX list of (T_i, nPa), dW (nWa,), chains (one ConditionalChain per trial, None
     without frame variables), R_w (nWa, nWa))``.
     """
     npa, nwa = problem.nPa, problem.nWa
-    dims = {W_KEY: nwa}
     w_graph = gtsam.GaussianFactorGraph()
     pw = problem.prior_factor_w(w, None if rhs is None else rhs["prior_w"])
     if pw is not None:
@@ -1657,30 +1663,31 @@ def solve_linear(problem: GraphProblem, Xp: list[np.ndarray], w: np.ndarray, chu
                 w_graph = _summary_on_w(g)
             chains.append(None)
             continue
-        blocks = []
+        builder = ChainBuilder(keys, npa, W_KEY if nwa else None, nwa)
         boundary = None
-        dims.update({int(k): npa for k in keys})
-        for a in range(0, T, chunk):
-            b = min(a + chunk, T)
-            g = gtsam.GaussianFactorGraph()
-            if boundary is not None:
-                g.push_back(boundary)
-            # frame a's factor was consumed with X_{a-1} in the previous chunk; frame b's factor
-            # is needed here because it holds the Brownian link from X_{b-1}
-            for f in problem.frame_factors(i, X, w, 0 if a == 0 else a + 1, min(b + 1, T), _trial_rhs(rhs, i),
-                                           None if damping is None else damping[i]):
-                g.add(f)
-            o = gtsam.Ordering()
-            for t in range(a, b):
-                o.push_back(int(keys[t]))
-            try:
-                bn, boundary = g.eliminatePartialSequential(o)
-            except RuntimeError as exc:
-                raise _singular(f"trial {i + 1}, frames {a + 1}-{b}", exc) from None
-            blocks += conditionals_of(bn, dims)
+        spans = [(a, min(a + chunk, T)) for a in range(0, T, chunk)]
+        # frame a's factor was consumed with X_{a-1} in the previous chunk; frame b's factor
+        # is needed here because it holds the Brownian link from X_{b-1}; the next chunk is
+        # linearised in a second thread while this one is eliminated (:mod:`.overlap`)
+        calls = [partial(problem.linearize_frames, i, X, w, 0 if a == 0 else a + 1, min(b + 1, T)) for a, b in spans]
+        with closing(prefetched(calls, overlap)) as blocks:
+            for (a, b), fb in zip(spans, blocks):
+                g = gtsam.GaussianFactorGraph()
+                if boundary is not None:
+                    g.push_back(boundary)
+                for f in problem.factors_of(fb, X, w, _trial_rhs(rhs, i), None if damping is None else damping[i]):
+                    g.add(f)
+                o = gtsam.Ordering()
+                for t in range(a, b):
+                    o.push_back(int(keys[t]))
+                try:
+                    bn, boundary = g.eliminatePartialSequential(o)
+                except RuntimeError as exc:
+                    raise _singular(f"trial {i + 1}, frames {a + 1}-{b}", exc) from None
+                builder.add_bayes_net(bn)
         if nwa and boundary is not None and boundary.size():
             w_graph.push_back(boundary)  # what the trial says about the constants
-        chains.append(chain_from_blocks(blocks, keys, npa, W_KEY if nwa else None, nwa))
+        chains.append(builder.chain())
     if nwa:
         o = gtsam.Ordering()
         o.push_back(W_KEY)

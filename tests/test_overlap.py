@@ -1,0 +1,119 @@
+"""The next block linearised in a second thread (mocap_graph.graph.overlap) and the chains filled
+straight from GTSAM's Bayes nets (marginals.ChainBuilder): the same numbers as the serial path."""
+
+from __future__ import annotations
+
+import threading
+
+import gtsam
+import numpy as np
+import pytest
+
+import mocap_graph as mg
+from mocap_graph.graph import smoother as S
+from mocap_graph.graph.factors import W_KEY, GraphProblem
+from mocap_graph.graph.marginals import ChainBuilder, chain_from_blocks, conditionals_of
+from mocap_graph.graph.overlap import prefetched
+
+
+def _workers() -> int:
+    return sum(t.name.startswith("mocap_graph-prefetch") for t in threading.enumerate())
+
+
+def test_prefetched_keeps_order_runs_ahead_and_raises_where_the_failing_call_is():
+    seen = []
+
+    def call(k):
+        def f():
+            seen.append((k, threading.current_thread() is threading.main_thread()))
+            return k * k
+        return f
+
+    assert list(prefetched([call(k) for k in range(6)])) == [0, 1, 4, 9, 16, 25]
+    assert sorted(k for k, _ in seen) == list(range(6))
+    on_main = dict(seen)
+    assert on_main[0] and not any(on_main[k] for k in range(1, 6))  # the first in the caller's thread
+    seen.clear()
+    assert list(prefetched([call(k) for k in range(4)], enabled=False)) == [0, 1, 4, 9]
+    assert all(m for _, m in seen)
+    assert list(prefetched([])) == []
+
+    def boom():
+        raise ValueError("block 3 failed")
+
+    got = []
+    with pytest.raises(ValueError, match="block 3 failed"):
+        for r in prefetched([call(1), call(2), boom, call(4)]):
+            got.append(r)
+    assert got == [1, 4]  # the results before the failing call were delivered
+    assert _workers() == 0
+
+
+def test_prefetched_stops_its_worker_when_the_caller_stops_early():
+    gen = prefetched([(lambda k=k: k) for k in range(10)])
+    assert next(gen) == 0 and next(gen) == 1
+    gen.close()  # as when the caller raises (an error, Ctrl-C) in the middle
+    assert _workers() == 0
+
+
+@pytest.fixture(scope="module")
+def hand():
+    setup, sim, pr = mg.simulate_five_finger_hand(40, seed=2, ratio=5.0)
+    Y = sim.Y.copy()
+    Y[9:13, 3:9] = np.nan
+    p = GraphProblem.create(setup.model, [Y], pr)
+    rng = np.random.default_rng(1)
+    Xp = [sim.X_true[:, p.p_idx] + 0.02 * rng.standard_normal((Y.shape[0], p.nPa))]
+    w = sim.X_true[0, p.w_idx] + 0.3 * rng.standard_normal(p.nWa)
+    return p, Xp, w
+
+
+def test_solve_with_overlap_is_bit_for_bit_the_serial_solve(hand):
+    p, Xp, w = hand
+    lam = np.zeros(Xp[0].shape[0])
+    lam[[2, 7, 8, 30]] = [0.5, 2.0, 1.0, 0.1]
+    for damping in (None, [lam]):
+        a = S.solve_linear(p, Xp, w, chunk=7, damping=damping, overlap=True)  # six chunks
+        b = S.solve_linear(p, Xp, w, chunk=7, damping=damping, overlap=False)
+        assert np.array_equal(a[0][0], b[0][0]) and np.array_equal(a[1], b[1])
+        for name in ("R", "S", "U", "d"):
+            assert np.array_equal(getattr(a[2][0], name), getattr(b[2][0], name))
+        assert np.array_equal(a[3], b[3])
+    # and chunking does not change the step (one chunk against six)
+    one = S.solve_linear(p, Xp, w, chunk=1000)
+    six = S.solve_linear(p, Xp, w, chunk=7)
+    assert np.allclose(one[0][0], six[0][0], rtol=1e-9, atol=1e-12)
+
+
+def test_chain_builder_reads_the_bayes_net_as_the_blocks_do(hand):
+    # [R S d] from augmentedJacobianUnweighted() against R(), S(), d() block by block, with the
+    # constants as a separator (U) and the next frame (S)
+    p, Xp, w = hand
+    keys = p.frame_keys(0)
+    T = len(keys)
+    g = gtsam.GaussianFactorGraph()
+    for f in p.frame_factors(0, Xp[0], w, 0, T):
+        g.add(f)
+    o = gtsam.Ordering()
+    for k in keys:
+        o.push_back(int(k))
+    bn, _ = g.eliminatePartialSequential(o)
+    dims = {int(k): p.nPa for k in keys}
+    dims[W_KEY] = p.nWa
+    ref = chain_from_blocks(conditionals_of(bn, dims), keys, p.nPa, W_KEY, p.nWa)
+    b = ChainBuilder(keys, p.nPa, W_KEY, p.nWa)
+    b.add_bayes_net(bn)
+    got = b.chain()
+    assert np.abs(ref.U).max() > 0 and np.abs(ref.S).max() > 0  # both kinds of separator present
+    for name in ("R", "S", "U", "d"):
+        assert np.array_equal(getattr(got, name), getattr(ref, name)), name
+
+
+def test_smoother_results_do_not_depend_on_overlap():
+    # 1 500 frames: two chunks of S.CHUNK; three iterations of one descent are enough to compare
+    assert S.CHUNK < 1500
+    setup, sim, pr = mg.simulate_five_finger_hand(1500, seed=5, ratio=20.0)
+    a = mg.smooth(setup.model, sim.Y, pr, config=S.SmootherConfig(max_iter=3, warn=False, init="two-pass", restart=False, outliers=None))
+    b = mg.smooth(setup.model, sim.Y, pr, config=S.SmootherConfig(max_iter=3, warn=False, init="two-pass", restart=False, outliers=None, overlap=False))
+    assert a.objective == b.objective and len(a.history) == len(b.history)
+    assert np.array_equal(a.estimate.X, b.estimate.X) and np.array_equal(a.estimate.Err, b.estimate.Err)
