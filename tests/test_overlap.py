@@ -79,6 +79,18 @@ def test_solve_with_overlap_is_bit_for_bit_the_serial_solve(hand):
         for name in ("R", "S", "U", "d"):
             assert np.array_equal(getattr(a[2][0], name), getattr(b[2][0], name))
         assert np.array_equal(a[3], b[3])
+    # pieces of 3 frames within the chunks of 7: the same factors in the same order
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(S, "PIECE", 3)
+        kept: list = []
+        c = S.solve_linear(p, Xp, w, chunk=7, damping=[lam], keep=kept)
+    d = S.solve_linear(p, Xp, w, chunk=7, damping=[lam])
+    assert np.array_equal(c[0][0], d[0][0]) and np.array_equal(c[1], d[1])
+    assert np.array_equal(c[2][0].R, d[2][0].R) and np.array_equal(c[2][0].U, d[2][0].U)
+    starts = [fb.start for fb in kept[0]]
+    stops = [fb.stop for fb in kept[0]]
+    assert starts[0] == 0 and stops[-1] == Xp[0].shape[0] and starts[1:] == stops[:-1]  # a partition
+    assert max(b - a for a, b in zip(starts, stops)) <= 3
     # and chunking does not change the step (one chunk against six)
     one = S.solve_linear(p, Xp, w, chunk=1000)
     six = S.solve_linear(p, Xp, w, chunk=7)

@@ -105,3 +105,29 @@ def test_damping_grows_where_the_model_fails_and_shrinks_where_it_holds():
     c = [np.zeros(2)]
     TR.update_damping(c, [(np.array([-1e-9, 0.0]), np.array([1e-14, -1.0]))], False, scale=10.0)
     assert c[0].tolist() == [0.0, 0.0]
+
+
+def test_gains_from_the_solves_jacobians_are_the_gains_evaluated_again(hand):
+    # frame_gains(blocks=...) reuses the linearisation solve_linear(keep=...) made at the same
+    # point: the same actual and predicted shares, bit for bit, across chunk and piece ends
+    p, Xp, w = hand
+    lam = np.zeros(Xp[0].shape[0])
+    lam[[3, 7, 20]] = [1.0, 0.5, 2.0]
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(S, "PIECE", 4)
+        kept: list = []
+        dX, dw, _, _ = S.solve_linear(p, Xp, w, chunk=9, damping=[lam], keep=kept)
+    assert len(kept) == 1 and len(kept[0]) > 4
+    again = TR.frame_gains(p, Xp, w, dX, dw)
+    reused = TR.frame_gains(p, Xp, w, dX, dw, blocks=kept)
+    for (a1, p1), (a2, p2) in zip(again, reused):
+        assert np.array_equal(a1, a2) and np.array_equal(p1, p2)
+    assert np.abs(again[0][1]).max() > 0
+    # a trial too large to keep: None, and the gains evaluate the Jacobians again
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(S, "KEEP_BYTES", 10)
+        kept = []
+        S.solve_linear(p, Xp, w, keep=kept)
+    assert kept == [None]
+    for (a1, p1), (a2, p2) in zip(again, TR.frame_gains(p, Xp, w, dX, dw, blocks=kept)):
+        assert np.array_equal(a1, a2) and np.array_equal(p1, p2)

@@ -573,17 +573,24 @@ class GraphProblem:
             else:
                 out.append(gtsam.JacobianFactor(int(keys[t]), lin.A_meas[i], b_meas[i], unit_m))
         if damping is not None:
-            from .trust_region import marquardt_diagonal
-
-            n_frames = Xp.shape[0]
-            damped = start + np.flatnonzero(damping[start:stop] > 0)
-            if damped.size:
-                links = (damped > 0).astype(float) + (damped < n_frames - 1)
-                D = marquardt_diagonal(self, lin.A_meas[damped - start], links)
-                root = np.sqrt(damping[damped][:, None] * D)
-                zero = np.zeros(npa)
-                out += [gtsam.JacobianFactor(int(keys[k]), np.diag(r), zero, unit_b) for k, r in zip(damped, root)]
+            out += self.damping_factors(fb, Xp.shape[0], damping)
         return out
+
+    def damping_factors(self, fb: FrameBlock, n_frames: int, damping: np.ndarray) -> list:
+        """The damping factors ``√(λ_t D_t) δX_t = 0`` of the damped frames of block ``fb`` (of a
+        trial of ``n_frames``; :meth:`frame_factors`)."""
+        from .trust_region import marquardt_diagonal
+
+        start, stop, keys = fb.start, fb.stop, self.frame_keys(fb.trial)
+        damped = start + np.flatnonzero(damping[start:stop] > 0)
+        if not damped.size:
+            return []
+        links = (damped > 0).astype(float) + (damped < n_frames - 1)
+        D = marquardt_diagonal(self, fb.lin.A_meas[damped - start], links)
+        root = np.sqrt(damping[damped][:, None] * D)
+        zero = np.zeros(self.nPa)
+        unit_b = gtsam.noiseModel.Unit.Create(self.nPa)
+        return [gtsam.JacobianFactor(int(keys[k]), np.diag(r), zero, unit_b) for k, r in zip(damped, root)]
 
     def linearize(self, Xp_list: list[np.ndarray], w: np.ndarray) -> gtsam.GaussianFactorGraph:
         """The whole Gauss-Newton linear system at (Xp, w) as one ``GaussianFactorGraph`` in the

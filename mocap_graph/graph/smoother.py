@@ -69,6 +69,11 @@ __all__ = [
 #: Frames linearised and eliminated per GTSAM call. Memory stays bounded and the cost per frame
 #: flat (one graph over 20 000 frames costs 1.8x per frame and 2.4 GB; README "Performance").
 CHUNK = 1000
+#: frames linearised at a time within a chunk (the unit of work of the second thread, :mod:`.overlap`)
+PIECE = 250
+#: a trial's Jacobians are kept from the solve for the trust region's gains up to this size
+#: (bytes; 1 000 hand frames with the constants estimated: 58 MB); above it they are evaluated again
+KEEP_BYTES = 2**28
 #: ``SmootherConfig.constants``: the joint MAP's constants, or their marginal posterior's mode
 CONSTANTS = ("map", "marginal")
 
@@ -1419,7 +1424,9 @@ def _gauss_newton(problem: GraphProblem, cfg: SmootherConfig, Xp, w):
     while it < cfg.max_iter:
         it += 1
         damped = lam is not None and any(L.any() for L in lam)
-        dX, dw, chains, Rw = solve_linear(problem, Xp, w, damping=lam if damped else None, overlap=cfg.overlap)
+        kept: list | None = [] if lam is not None else None
+        dX, dw, chains, Rw = solve_linear(problem, Xp, w, damping=lam if damped else None, overlap=cfg.overlap,
+                                          keep=kept)
         pred = model_decrease(chains, Rw, dw)
         acc = geodesic_acceleration(problem, Xp, w, dX, dw) if cfg.acceleration and not damped else None
         if acc is not None:
@@ -1432,7 +1439,7 @@ def _gauss_newton(problem: GraphProblem, cfg: SmootherConfig, Xp, w):
         s, accepted, F_full, Xn, wn, Fn = _line_search(problem, cfg, Xp, w, dX, dw, acc, ref)
         if lam is not None and (damped or not F_full < F):
             before = [L.copy() for L in lam]
-            update_damping(lam, frame_gains(problem, Xp, w, dX, dw), F_full < F, max(1.0, abs(F)))
+            update_damping(lam, frame_gains(problem, Xp, w, dX, dw, blocks=kept), F_full < F, max(1.0, abs(F)))
             regrown = any((b > a).any() for a, b in zip(before, lam))
         else:
             regrown = False
@@ -1628,7 +1635,8 @@ def _singular(where: str, exc: RuntimeError) -> Exception:
         "for double precision; check them (docs/priors.md)")
 
 def solve_linear(problem: GraphProblem, Xp: list[np.ndarray], w: np.ndarray, chunk: int = CHUNK,
-                 rhs: dict | None = None, damping: list[np.ndarray] | None = None, overlap: bool = True):
+                 rhs: dict | None = None, damping: list[np.ndarray] | None = None, overlap: bool = True,
+                 keep: list | None = None):
     """One Gauss-Newton linear solve at (Xp, w), eliminating chunk by chunk.
 
     Per trial, frames are linearised ``chunk`` at a time and eliminated in time order with
@@ -1640,7 +1648,9 @@ def solve_linear(problem: GraphProblem, Xp: list[np.ndarray], w: np.ndarray, chu
     ``damping``: per trial, the frames' Levenberg-Marquardt damping ``λ`` (T_i,) or None
     (:mod:`.trust_region`; the chains then factorise the damped system). ``overlap``: linearise
     the next chunk in a second thread while GTSAM eliminates this one (:mod:`.overlap`; the same
-    numbers either way).
+    numbers either way). ``keep``: a list to which, per trial, the chunks' linearisations
+    (:class:`~.factors.FrameBlock`) are appended, or None for a trial whose Jacobians would take
+    more than :data:`KEEP_BYTES` (the trust region's gains reuse them, :func:`.frame_gains`).
 
     Returns ``(dX list of (T_i, nPa), dW (nWa,), chains (one ConditionalChain per trial, None
     without frame variables), R_w (nWa, nWa))``.
@@ -1667,16 +1677,36 @@ def solve_linear(problem: GraphProblem, Xp: list[np.ndarray], w: np.ndarray, chu
         boundary = None
         spans = [(a, min(a + chunk, T)) for a in range(0, T, chunk)]
         # frame a's factor was consumed with X_{a-1} in the previous chunk; frame b's factor
-        # is needed here because it holds the Brownian link from X_{b-1}; the next chunk is
-        # linearised in a second thread while this one is eliminated (:mod:`.overlap`)
-        calls = [partial(problem.linearize_frames, i, X, w, 0 if a == 0 else a + 1, min(b + 1, T)) for a, b in spans]
+        # is needed here because it holds the Brownian link from X_{b-1}. Each chunk's frames
+        # are linearised in pieces of PIECE frames, the next piece in a second thread while
+        # this one's factors are built and the chunk is eliminated (:mod:`.overlap`); the
+        # chunk's graph holds the same factors in the same order as one linearisation would
+        pieces = []
+        for j, (a, b) in enumerate(spans):
+            lo, hi = 0 if a == 0 else a + 1, min(b + 1, T)
+            pieces += [(j, s, min(s + PIECE, hi)) for s in range(lo, hi, PIECE)] or [(j, lo, hi)]
+        calls = [partial(problem.linearize_frames, i, X, w, s, e) for _, s, e in pieces]
+        kept: list | None = [] if keep is not None and T * problem.model.nR * (npa + nwa) * 8 <= KEEP_BYTES else None
+        trial_rhs, trial_damping = _trial_rhs(rhs, i), None if damping is None else damping[i]
         with closing(prefetched(calls, overlap)) as blocks:
-            for (a, b), fb in zip(spans, blocks):
-                g = gtsam.GaussianFactorGraph()
-                if boundary is not None:
-                    g.push_back(boundary)
-                for f in problem.factors_of(fb, X, w, _trial_rhs(rhs, i), None if damping is None else damping[i]):
+            g, chunk_blocks = None, []
+            for k, ((j, _, _), fb) in enumerate(zip(pieces, blocks)):
+                if kept is not None:
+                    kept.append(fb)
+                if g is None:
+                    g = gtsam.GaussianFactorGraph()
+                    if boundary is not None:
+                        g.push_back(boundary)
+                for f in problem.factors_of(fb, X, w, trial_rhs):
                     g.add(f)
+                chunk_blocks.append(fb)
+                if k + 1 < len(pieces) and pieces[k + 1][0] == j:
+                    continue  # more pieces of this chunk to come
+                if trial_damping is not None:
+                    for cb in chunk_blocks:
+                        for f in problem.damping_factors(cb, T, trial_damping):
+                            g.add(f)
+                a, b = spans[j]
                 o = gtsam.Ordering()
                 for t in range(a, b):
                     o.push_back(int(keys[t]))
@@ -1685,9 +1715,12 @@ def solve_linear(problem: GraphProblem, Xp: list[np.ndarray], w: np.ndarray, chu
                 except RuntimeError as exc:
                     raise _singular(f"trial {i + 1}, frames {a + 1}-{b}", exc) from None
                 builder.add_bayes_net(bn)
+                g, chunk_blocks = None, []
         if nwa and boundary is not None and boundary.size():
             w_graph.push_back(boundary)  # what the trial says about the constants
         chains.append(builder.chain())
+        if keep is not None:
+            keep.append(kept)
     if nwa:
         o = gtsam.Ordering()
         o.push_back(W_KEY)

@@ -120,21 +120,56 @@ def _predicted(problem: GraphProblem, i: int, X: np.ndarray, w: np.ndarray, dX: 
     return pred
 
 
+def _predicted_from_blocks(problem: GraphProblem, X: np.ndarray, w: np.ndarray, dX: np.ndarray, dw: np.ndarray,
+                           blocks) -> np.ndarray:
+    """:func:`_predicted` of a whole trial from the linearisation the solve made at (X, w)
+    (its :class:`~.factors.FrameBlock` s, which partition the trial's frames and links)."""
+    T = X.shape[0]
+    pred = np.zeros(T)
+    halves = []  # the links' halves, in link order (each link is in exactly one block)
+    for fb in blocks:
+        a, b, lin = fb.start, fb.stop, fb.lin
+        if b > a:
+            el = lin.e_meas + np.einsum("tri,ti->tr", lin.A_meas, dX[a:b])
+            if dw.size:
+                el = el + lin.B_meas @ dw
+            pred[a:b] = 0.5 * (np.sum(lin.e_meas**2, axis=1) - np.sum(el**2, axis=1))
+        if fb.e_brown is not None and fb.e_brown.shape[0]:
+            lo = max(a, 1) - 1
+            hi = lo + fb.e_brown.shape[0] + 1
+            eb = fb.e_brown
+            ebl = eb + np.einsum("tri,ti->tr", fb.A_prev, dX[lo:hi - 1]) + np.einsum("tri,ti->tr", fb.A_next, dX[lo + 1:hi])
+            halves.append(0.25 * (np.sum(eb**2, axis=1) - np.sum(ebl**2, axis=1)))
+    if halves:
+        _add_links(pred, np.concatenate(halves), 0, 0, T)
+    _, e_c = problem.prior_terms(X[0], w)
+    _, Jcp, Jcw = problem.prior_jacobians(X[0], w)
+    ecl = e_c + Jcp @ dX[0] + (Jcw @ dw if dw.size else 0.0)
+    pred[0] += 0.5 * float(e_c @ e_c - ecl @ ecl)
+    return pred
+
+
 def frame_gains(problem: GraphProblem, Xp_list: list[np.ndarray], w: np.ndarray, dX: list[np.ndarray],
-                dw: np.ndarray, chunk: int = 1000) -> list[tuple[np.ndarray, np.ndarray]]:
+                dw: np.ndarray, chunk: int = 1000, blocks: list | None = None) -> list[tuple[np.ndarray, np.ndarray]]:
     """Per trial ``(actual, predicted)`` (T,): each frame's share of ``F`` lowered by the full
     step ``(dX, dw)`` and the decrease the linear model predicts for it (module docstring),
-    ``chunk`` frames at a time."""
+    ``chunk`` frames at a time. ``blocks``: per trial, the solve's linearisation at (Xp, w)
+    (:func:`~.smoother.solve_linear`'s ``keep``) or None; the predictions then reuse its
+    Jacobians instead of evaluating them again."""
     Xn, wn = problem.retract(Xp_list, w, dX, dw, 1.0)
     out = []
     for i, (X, d, Y) in enumerate(zip(Xp_list, dX, Xn)):
         T = X.shape[0]
         act, pred = np.zeros(T), np.zeros(T)
+        kept = None if blocks is None else blocks[i]
         for a in range(0, T, chunk):
             b = min(a + chunk, T)
             with np.errstate(all="ignore"):
                 act[a:b] = _shares(problem, i, X, w, a, b) - _shares(problem, i, Y, wn, a, b)
-            pred[a:b] = _predicted(problem, i, X, w, d, dw, a, b)
+            if kept is None:
+                pred[a:b] = _predicted(problem, i, X, w, d, dw, a, b)
+        if kept is not None:
+            pred = _predicted_from_blocks(problem, X, w, d, dw, kept)
         out.append((act, pred))
     return out
 
