@@ -10,9 +10,37 @@ filters' loop runs in short chunks between which it checks, ``filters._run_kerne
 
 from __future__ import annotations
 
+import threading
 from typing import Any
 
-__all__ = ["call_kernel"]
+__all__ = ["Cancelled", "call_kernel", "raise_if_cancelled", "run_cancellable"]
+
+_local = threading.local()
+
+
+class Cancelled(BaseException):
+    """Work in a worker thread stopped because the thread that started it no longer wants it (it
+    raised: Ctrl-C, an error). A ``BaseException``, so no ``except Exception`` on the way keeps
+    the worker going."""
+
+
+def run_cancellable(fn: Any, event: threading.Event) -> Any:
+    """``fn()`` in this (worker) thread; :func:`raise_if_cancelled` raises :class:`Cancelled`
+    inside it once ``event`` is set."""
+    _local.cancel = event
+    try:
+        return fn()
+    finally:
+        _local.cancel = None
+
+
+def raise_if_cancelled() -> None:
+    """Raise :class:`Cancelled` when this thread runs work (:func:`run_cancellable`) whose
+    event was set; called between chunks of compiled work, where the main thread checks for
+    Ctrl-C."""
+    event = getattr(_local, "cancel", None)
+    if event is not None and event.is_set():
+        raise Cancelled()
 
 
 class _DeferredInterrupt:

@@ -43,7 +43,7 @@ from typing import Any
 import numpy as np
 from numba import njit
 
-from ._signals import _DeferredInterrupt
+from ._signals import _DeferredInterrupt, raise_if_cancelled
 from ._threads import single_threaded_blas
 from .errors import DataShapeError, ModelError, OptionError
 from .kinematics import check_rotations, column_map, kernel_arrays
@@ -129,7 +129,7 @@ def _quad(a, M):
     return 0.5 * (np.ascontiguousarray(a) @ (np.ascontiguousarray(M) @ np.ascontiguousarray(a)))
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _filter_kernel(Y, t0, t1, Rn, V, block, zero_cols, parent, joint, axis, x_start, x_end,
                    cpl, cpl_tab, col_of, col_end, sens_seg, sens_type, y_start, r_start, ekf, max_iter, rel_tol,
                    min_step, step_factor, rot_b, gate, gate_median, max_gated, x_state, S_state,
@@ -447,6 +447,12 @@ _FIRST_CHUNK = 8
 _MAX_CHUNK = 20000
 
 
+def kernels_ready() -> bool:
+    """Whether the filters' compiled loop is loaded in this process (so a call in a worker
+    thread compiles nothing: Ctrl-C in numba's compiler is only handled in the main thread)."""
+    return bool(_filter_kernel.signatures)
+
+
 def _run_kernel(Y, x0, S0, block, args):
     """:func:`_filter_kernel` over all frames of ``Y``, in chunks of frames that each take about
     :data:`CHUNK_SECONDS`, returning to Python in between (where Ctrl-C is raised,
@@ -485,6 +491,7 @@ def _run_kernel(Y, x0, S0, block, args):
                 raise _singular_frame(Y, t, t1, args, saved, out, exc) from None
             elapsed = time.perf_counter() - tic
             interrupt.check()
+            raise_if_cancelled()  # in a worker thread whose caller stopped (graph.overlap)
             n = int(min(_MAX_CHUNK, max(1, (t1 - t) * CHUNK_SECONDS / max(elapsed, 1e-6))))
             t = t1
     X, Err, Res, Pred, Cost, Iters, Obs, Gated = out

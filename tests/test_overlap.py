@@ -13,11 +13,12 @@ import mocap_graph as mg
 from mocap_graph.graph import smoother as S
 from mocap_graph.graph.factors import W_KEY, GraphProblem
 from mocap_graph.graph.marginals import ChainBuilder, chain_from_blocks, conditionals_of
-from mocap_graph.graph.overlap import prefetched
+from mocap_graph._signals import Cancelled, raise_if_cancelled
+from mocap_graph.graph.overlap import Memo, in_background, prefetched
 
 
 def _workers() -> int:
-    return sum(t.name.startswith("mocap_graph-prefetch") for t in threading.enumerate())
+    return sum(t.name.startswith(("mocap_graph-prefetch", "mocap_graph-background")) for t in threading.enumerate())
 
 
 def test_prefetched_keeps_order_runs_ahead_and_raises_where_the_failing_call_is():
@@ -129,3 +130,74 @@ def test_smoother_results_do_not_depend_on_overlap():
     b = mg.smooth(setup.model, sim.Y, pr, config=S.SmootherConfig(max_iter=3, warn=False, init="two-pass", restart=False, outliers=None, overlap=False))
     assert a.objective == b.objective and len(a.history) == len(b.history)
     assert np.array_equal(a.estimate.X, b.estimate.X) and np.array_equal(a.estimate.Err, b.estimate.Err)
+
+
+def test_in_background_returns_the_result_and_stops_the_worker_when_the_caller_raises():
+    with in_background(lambda: threading.current_thread().name) as fut:
+        assert fut.result().startswith("mocap_graph-background")
+    with in_background(lambda: threading.current_thread().name, enabled=False) as fut:
+        assert fut.result() == threading.current_thread().name
+    started, stopped = threading.Event(), threading.Event()
+
+    def endless():
+        started.set()
+        try:
+            while True:  # as the filters' chunk loop: checks between chunks
+                raise_if_cancelled()
+                threading.Event().wait(0.001)
+        except Cancelled:
+            stopped.set()
+            raise
+
+    with pytest.raises(KeyError):
+        with in_background(endless):
+            assert started.wait(10)
+            raise KeyError("the caller fails (or Ctrl-C)")
+    assert stopped.is_set() and _workers() == 0
+    raise_if_cancelled()  # nothing to cancel in the caller's thread
+
+
+def test_memo_computes_each_key_once_across_threads_and_shares_its_exception():
+    memo, calls, gate = Memo(), [], threading.Event()
+
+    def slow():
+        calls.append(1)
+        gate.wait(10)
+        return np.arange(3)
+
+    with in_background(lambda: memo.get("a", slow)) as fut:
+        while not calls:
+            threading.Event().wait(0.001)
+        gate.set()
+        here = memo.get("a", slow)  # computed by the worker: waited for, not run again
+        assert np.array_equal(here, fut.result()) and len(calls) == 1
+
+    def bad():
+        calls.append(2)
+        raise ValueError("the filter failed")
+
+    for _ in range(2):
+        with pytest.raises(ValueError, match="the filter failed"):
+            memo.get("b", bad)
+    assert calls.count(2) == 1
+
+
+@pytest.mark.parametrize("calibrated", [False, True])
+def test_concurrent_starts_are_the_serial_starts(calibrated):
+    setup, sim, pr = mg.simulate_five_finger_hand(300, seed=3, ratio=20.0)
+    m = setup.model
+    if calibrated:  # no constants: two-pass and reverse are one EKF pass, shared across threads
+        m = m.with_known(sorted(set(np.flatnonzero(m.known).tolist()) | set(m.constant_indices.tolist())))
+    p = GraphProblem.create(m, [sim.Y], pr)
+    mg.gauss_newton_filter(setup.model, sim.Y[:5], pr)  # the filters' kernel loaded: the worker may run
+    from mocap_graph.filters import kernels_ready
+
+    assert kernels_ready()
+    a, fa = S._candidate_starts(p, S.STARTS, concurrent=True)
+    b, fb = S._candidate_starts(p, S.STARTS, concurrent=False)
+    assert fa == fb == {} and [s.name for s in a] == [s.name for s in b] == list(S.STARTS)
+    for x, y in zip(a, b):
+        assert np.array_equal(x.w, y.w) and all(np.array_equal(u, v) for u, v in zip(x.Xp, y.Xp))
+    # two-pass and reverse: different passes with constants to estimate, one pass without
+    assert np.array_equal(a[1].Xp[0], a[2].Xp[0]) == calibrated
+    assert a[1].Xp[0] is not a[2].Xp[0]  # each start its own arrays

@@ -12,15 +12,25 @@ everything in the calling thread.
 The first call always runs in the calling thread: it compiles (or loads) the kernels there, so
 a Ctrl-C during compilation is raised at once, as everywhere else (``_signals``). A Ctrl-C or an
 error in the caller stops the iteration after at most the one block the worker is computing.
+
+The smoother's candidate starts are independent filter passes (the Gauss-Newton filter forwards,
+the EKF, the reverse-time pass): :func:`in_background` runs one start in a worker thread while
+the caller makes the others, and :class:`Memo` lets the two share a pass (with no constants to
+estimate, the two-pass and reverse starts are one EKF pass). When the caller stops, the worker's
+filter stops at its next chunk (``_signals.raise_if_cancelled``).
 """
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Callable, Iterable, Iterator
-from concurrent.futures import ThreadPoolExecutor
-from typing import TypeVar
+from concurrent.futures import Future, ThreadPoolExecutor
+from contextlib import contextmanager
+from typing import Any, TypeVar
 
-__all__ = ["prefetched"]
+from .._signals import run_cancellable
+
+__all__ = ["Memo", "in_background", "prefetched"]
 
 T = TypeVar("T")
 
@@ -49,3 +59,54 @@ def prefetched(calls: Iterable[Callable[[], T]], enabled: bool = True) -> Iterat
             current = future.result()
             nxt = next(it, None)
             future = pool.submit(nxt) if nxt is not None else None
+
+
+class Memo:
+    """Results by key, each computed once, by whichever thread asks first; a thread that asks
+    while another computes it waits for that result (or its exception)."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._futures: dict[Any, Future] = {}
+
+    def get(self, key: Any, fn: Callable[[], T]) -> T:
+        with self._lock:
+            future = self._futures.get(key)
+            owner = future is None
+            if owner:
+                future = self._futures[key] = Future()
+        if owner:
+            try:
+                future.set_result(fn())
+            except BaseException as exc:
+                future.set_exception(exc)
+                raise
+        return future.result()
+
+
+class _InCaller:
+    """:func:`in_background` disabled: ``result()`` computes in the caller's thread."""
+
+    def __init__(self, fn: Callable[[], Any]) -> None:
+        self._fn = fn
+
+    def result(self) -> Any:
+        return self._fn()
+
+
+@contextmanager
+def in_background(fn: Callable[[], T], enabled: bool = True) -> Iterator[Any]:
+    """``fn()`` started in a worker thread; yields its future (``result()`` waits for it and
+    raises its exception). On leaving the context the worker is told to stop
+    (:func:`~mocap_graph._signals.run_cancellable`) and waited for. Disabled: ``result()``
+    runs ``fn()`` in the caller's thread."""
+    if not enabled:
+        yield _InCaller(fn)
+        return
+    stop = threading.Event()
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="mocap_graph-background") as pool:
+        future = pool.submit(run_cancellable, fn, stop)
+        try:
+            yield future
+        finally:
+            stop.set()

@@ -38,7 +38,7 @@ import numpy as np
 
 from .._threads import single_threaded_blas
 from ..errors import DataShapeError, MocapGraphError, MocapGraphWarning, OptionError
-from ..filters import FilterConfig, run_filter
+from ..filters import FilterConfig, kernels_ready, run_filter
 from ..model import JointType, KinematicModel, SensorType
 from ..priors import Priors
 from ..results import Estimate
@@ -50,7 +50,7 @@ from .marginals import (
     chain_covariances,
     upper_covariance,
 )
-from .overlap import prefetched
+from .overlap import Memo, in_background, prefetched
 from .trust_region import frame_gains, update_damping
 from .viterbi import two_state_viterbi
 
@@ -400,7 +400,7 @@ def _finite_start(name: str, Xp: list[np.ndarray], w: np.ndarray) -> _Start:
     return _Start(name, Xp, w)
 
 
-def _candidate_starts(problem: GraphProblem, names) -> tuple[list[_Start], dict[str, str]]:
+def _candidate_starts(problem: GraphProblem, names, concurrent: bool = True) -> tuple[list[_Start], dict[str, str]]:
     """The requested starts of :data:`STARTS` (see :class:`SmootherConfig`), and for each one
     that could not be made (a filter that failed or produced non-finite states) the reason.
 
@@ -408,49 +408,58 @@ def _candidate_starts(problem: GraphProblem, names) -> tuple[list[_Start], dict[
     trial's last frame (where they have converged). ``"two-pass"``: those constants, then each
     trial's motion from the EKF with the constants fixed. ``"reverse"``: the same with the first
     pass run backwards in time (a different path through the early, poorly-determined frames).
-    ``"x0"``: every frame at the prior mean."""
+    ``"x0"``: every frame at the prior mean.
+
+    ``concurrent``: the reverse start is made in a worker thread while this thread makes the
+    others (:func:`.overlap.in_background`; passes two starts share are computed once,
+    :class:`.overlap.Memo`), once the filters' kernel is loaded in the process
+    (:func:`~mocap_graph.filters.kernels_ready`). The same starts either way."""
     m, pr = problem.model, problem.priors
     fc = _filter_config(problem)
-    starts: list[_Start] = []
-    failed: dict[str, str] = {}
-    first: dict[bool, np.ndarray] = {}  # reverse -> the first pass's full states
-    second: dict[bytes, list[np.ndarray]] = {}  # constants -> the EKF pass with them fixed
+    memo = Memo()  # ("first", reverse) -> the first pass's full states; ("ekf", constants) -> the EKF pass
 
     def first_pass(reverse: bool) -> np.ndarray:
-        if reverse not in first:
+        def run() -> np.ndarray:
             Y0 = problem.Ys[0][::-1] if reverse else problem.Ys[0]
-            first[reverse] = run_filter(m, np.ascontiguousarray(Y0), pr, mode=problem.mode, config=fc).X
-        return first[reverse]
+            return run_filter(m, np.ascontiguousarray(Y0), pr, mode=problem.mode, config=fc).X
+        return memo.get(("first", reverse), run)
 
     def constants_of(X: np.ndarray) -> np.ndarray:
         return X[-1, problem.w_idx].copy()
 
-    for name in names:
-        try:
-            if name == "x0":
-                Xp, w = problem.initial_values()
-            elif name == "filter":
-                X1 = first_pass(False)
-                Xp = [np.ascontiguousarray(X1[:, problem.p_idx])]
-                for Y in problem.Ys[1:]:
-                    Xp.append(np.ascontiguousarray(run_filter(m, Y, pr, mode=problem.mode, config=fc).X[:, problem.p_idx]))
-                w = constants_of(X1)
-            else:  # two passes, forwards or backwards
-                w = constants_of(first_pass(name == "reverse")) if problem.nWa else pr.x0[problem.w_idx].copy()
-                if problem.nPa == 0:
-                    Xp = [np.zeros((Y.shape[0], 0)) for Y in problem.Ys]
-                elif w.tobytes() in second:  # same constants, same pass (no constants estimated:
-                    Xp = [x.copy() for x in second[w.tobytes()]]  # "two-pass" and "reverse" agree)
-                else:
-                    x0 = pr.x0.copy()
-                    x0[problem.w_idx] = w
-                    pr1 = Priors(x0, pr.S0, pr.R, pr.V)
-                    Xp = [np.ascontiguousarray(run_filter(m, Y, pr1, mode=1, ekf=True, config=fc).X[:, problem.p_idx])
-                          for Y in problem.Ys]
-                    second[w.tobytes()] = Xp
-            starts.append(_finite_start(name, Xp, w))
-        except (MocapGraphError, np.linalg.LinAlgError, FloatingPointError, ValueError) as exc:
-            failed[name] = f"{type(exc).__name__}: {exc}"
+    def ekf_pass(w: np.ndarray) -> list[np.ndarray]:
+        def run() -> list[np.ndarray]:
+            x0 = pr.x0.copy()
+            x0[problem.w_idx] = w
+            pr1 = Priors(x0, pr.S0, pr.R, pr.V)
+            return [np.ascontiguousarray(run_filter(m, Y, pr1, mode=1, ekf=True, config=fc).X[:, problem.p_idx])
+                    for Y in problem.Ys]
+        # same constants, same pass (no constants estimated: "two-pass" and "reverse" agree)
+        return [x.copy() for x in memo.get(("ekf", w.tobytes()), run)]
+
+    def make(name: str) -> _Start:
+        if name == "x0":
+            Xp, w = problem.initial_values()
+        elif name == "filter":
+            X1 = first_pass(False)
+            Xp = [np.ascontiguousarray(X1[:, problem.p_idx])]
+            for Y in problem.Ys[1:]:
+                Xp.append(np.ascontiguousarray(run_filter(m, Y, pr, mode=problem.mode, config=fc).X[:, problem.p_idx]))
+            w = constants_of(X1)
+        else:  # two passes, forwards or backwards
+            w = constants_of(first_pass(name == "reverse")) if problem.nWa else pr.x0[problem.w_idx].copy()
+            Xp = [np.zeros((Y.shape[0], 0)) for Y in problem.Ys] if problem.nPa == 0 else ekf_pass(w)
+        return _finite_start(name, Xp, w)
+
+    starts: list[_Start] = []
+    failed: dict[str, str] = {}
+    background = concurrent and "reverse" in names and len(names) > 1 and kernels_ready()
+    with in_background(partial(make, "reverse"), enabled=background) as reverse:
+        for name in names:
+            try:
+                starts.append(reverse.result() if name == "reverse" else make(name))
+            except (MocapGraphError, np.linalg.LinAlgError, FloatingPointError, ValueError) as exc:
+                failed[name] = f"{type(exc).__name__}: {exc}"
     return starts, failed
 
 
@@ -1087,7 +1096,7 @@ def solve_problem(problem: GraphProblem, config: SmootherConfig | None = None,
                 w = np.asarray(X_init[0])[-1, problem.w_idx].copy()
             starts = [_Start("given", Xp, w)]
         else:
-            starts, failed = _candidate_starts(problem, STARTS if cfg.init == "auto" else (cfg.init,))
+            starts, failed = _candidate_starts(problem, STARTS if cfg.init == "auto" else (cfg.init,), cfg.overlap)
             for name, why in failed.items():
                 notes.append(f"the {name!r} start could not be made ({why}); it was left out")
         if not starts:
@@ -1117,7 +1126,7 @@ def solve_problem(problem: GraphProblem, config: SmootherConfig | None = None,
         if X_init is None and cfg.restart and chi2 > cfg.divergence_chi2:
             first_F, first_chi2 = run.F, chi2
             tried = {s.name for _, s in scored}
-            more, more_failed = _candidate_starts(problem, [n for n in STARTS if n not in tried])
+            more, more_failed = _candidate_starts(problem, [n for n in STARTS if n not in tried], cfg.overlap)
             failed.update(more_failed)
             others = scored[1:] + sorted(((_safe_objective(run.work, s), s) for s in more), key=lambda fs: fs[0])
             for _, other in others:
