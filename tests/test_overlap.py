@@ -193,7 +193,12 @@ def test_concurrent_starts_are_the_serial_starts(calibrated):
     from mocap_graph.filters import kernels_ready
 
     assert kernels_ready()
+    from threadpoolctl import ThreadpoolController
+
+    ctl = ThreadpoolController()
+    before = [lib.num_threads for lib in ctl.lib_controllers]
     a, fa = S._candidate_starts(p, S.STARTS, concurrent=True)
+    assert [lib.num_threads for lib in ctl.lib_controllers] == before  # BLAS threads as the caller had them
     b, fb = S._candidate_starts(p, S.STARTS, concurrent=False)
     assert fa == fb == {} and [s.name for s in a] == [s.name for s in b] == list(S.STARTS)
     for x, y in zip(a, b):

@@ -548,6 +548,7 @@ class GraphProblem:
         first = max(start, 1)
         # frames first..stop-1
         e_brown, A_prev, A_next = fb.e_brown, fb.A_prev, fb.A_next
+        assert e_brown is not None and A_prev is not None and A_next is not None  # frame variables
         b_brown = -e_brown if rhs is None else -rhs["brown"][first - 1:stop - 1]
         unit_b = gtsam.noiseModel.Unit.Create(npa)
         if start == 0:

@@ -23,7 +23,7 @@ filter stops at its next chunk (``_signals.raise_if_cancelled``).
 from __future__ import annotations
 
 import threading
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Generator, Iterable, Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
 from contextlib import contextmanager
 from typing import Any, TypeVar
@@ -35,7 +35,7 @@ __all__ = ["Memo", "in_background", "prefetched"]
 T = TypeVar("T")
 
 
-def prefetched(calls: Iterable[Callable[[], T]], enabled: bool = True) -> Iterator[T]:
+def prefetched(calls: Iterable[Callable[[], T]], enabled: bool = True) -> Generator[T, None, None]:
     """Each of ``calls``' results, in order; with ``enabled``, call ``k + 1`` runs in a worker
     thread while the caller works on result ``k`` (the first call runs in the caller's thread).
     An exception of a call is raised when its result is reached."""
@@ -71,17 +71,18 @@ class Memo:
 
     def get(self, key: Any, fn: Callable[[], T]) -> T:
         with self._lock:
-            future = self._futures.get(key)
-            owner = future is None
-            if owner:
-                future = self._futures[key] = Future()
-        if owner:
-            try:
-                future.set_result(fn())
-            except BaseException as exc:
-                future.set_exception(exc)
-                raise
-        return future.result()
+            existing = self._futures.get(key)
+            if existing is None:
+                mine: Future = Future()
+                self._futures[key] = mine
+        if existing is not None:
+            return existing.result()
+        try:
+            mine.set_result(fn())
+        except BaseException as exc:
+            mine.set_exception(exc)
+            raise
+        return mine.result()
 
 
 class _InCaller:

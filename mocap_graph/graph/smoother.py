@@ -454,7 +454,10 @@ def _candidate_starts(problem: GraphProblem, names, concurrent: bool = True) -> 
     starts: list[_Start] = []
     failed: dict[str, str] = {}
     background = concurrent and "reverse" in names and len(names) > 1 and kernels_ready()
-    with in_background(partial(make, "reverse"), enabled=background) as reverse:
+    # one BLAS thread for both threads throughout: the limit is process-wide, and a thread's
+    # NumPy work outside its filter's own limit would otherwise get one or all of BLAS's threads
+    # (and a different rounding) depending on where the other thread is
+    with single_threaded_blas(), in_background(partial(make, "reverse"), enabled=background) as reverse:
         for name in names:
             try:
                 starts.append(reverse.result() if name == "reverse" else make(name))
@@ -1697,34 +1700,35 @@ def solve_linear(problem: GraphProblem, Xp: list[np.ndarray], w: np.ndarray, chu
         calls = [partial(problem.linearize_frames, i, X, w, s, e) for _, s, e in pieces]
         kept: list | None = [] if keep is not None and T * problem.model.nR * (npa + nwa) * 8 <= KEEP_BYTES else None
         trial_rhs, trial_damping = _trial_rhs(rhs, i), None if damping is None else damping[i]
-        with closing(prefetched(calls, overlap)) as blocks:
-            g, chunk_blocks = None, []
+        with single_threaded_blas(), closing(prefetched(calls, overlap)) as blocks:  # both threads: one BLAS thread
+            graph: gtsam.GaussianFactorGraph | None = None
+            chunk_blocks: list = []
             for k, ((j, _, _), fb) in enumerate(zip(pieces, blocks)):
                 if kept is not None:
                     kept.append(fb)
-                if g is None:
-                    g = gtsam.GaussianFactorGraph()
+                if graph is None:
+                    graph = gtsam.GaussianFactorGraph()
                     if boundary is not None:
-                        g.push_back(boundary)
+                        graph.push_back(boundary)
                 for f in problem.factors_of(fb, X, w, trial_rhs):
-                    g.add(f)
+                    graph.add(f)
                 chunk_blocks.append(fb)
                 if k + 1 < len(pieces) and pieces[k + 1][0] == j:
                     continue  # more pieces of this chunk to come
                 if trial_damping is not None:
                     for cb in chunk_blocks:
                         for f in problem.damping_factors(cb, T, trial_damping):
-                            g.add(f)
+                            graph.add(f)
                 a, b = spans[j]
                 o = gtsam.Ordering()
                 for t in range(a, b):
                     o.push_back(int(keys[t]))
                 try:
-                    bn, boundary = g.eliminatePartialSequential(o)
+                    bn, boundary = graph.eliminatePartialSequential(o)
                 except RuntimeError as exc:
                     raise _singular(f"trial {i + 1}, frames {a + 1}-{b}", exc) from None
                 builder.add_bayes_net(bn)
-                g, chunk_blocks = None, []
+                graph, chunk_blocks = None, []
         if nwa and boundary is not None and boundary.size():
             w_graph.push_back(boundary)  # what the trial says about the constants
         chains.append(builder.chain())
