@@ -176,9 +176,11 @@ class SmootherConfig:
     Levenberg-Marquardt trust region per frame, for the frames whose share of ``F`` the
     Gauss-Newton model mispredicts (:mod:`.trust_region`; at ratio 1 on the five-finger hand,
     where a few frames cut every step, convergence within the cap instead of after hundreds of
-    iterations); False: plain Gauss-Newton with the line search. ``overlap`` (True): each solve
-    linearises the next block of frames in a second thread while GTSAM eliminates the current
-    one (:mod:`.overlap`; the same numbers either way, one thread with False).
+    iterations); False: plain Gauss-Newton with the line search. ``overlap`` (True): a second thread
+    makes the reverse-time start while this one makes the others, and each solve linearises the
+    next block of frames in it while GTSAM eliminates the current one (:mod:`.overlap`; the same
+    numbers either way, one thread with False; 6 000 calibrated hand frames: 6.4-7.0 s against
+    7.3-7.6 s on two cores).
 
     ``init`` (``"auto"``): where the iterations start. ``"auto"`` evaluates the true objective
     ``F`` at every start of :data:`STARTS` — the Gauss-Newton filter's own trajectory
