@@ -122,12 +122,24 @@ def test_chain_builder_reads_the_bayes_net_as_the_blocks_do(hand):
         assert np.array_equal(getattr(got, name), getattr(ref, name)), name
 
 
-def test_smoother_results_do_not_depend_on_overlap():
+def test_smoother_results_do_not_depend_on_overlap(monkeypatch):
     # 1 500 frames: two chunks of S.CHUNK; three iterations of one descent are enough to compare
+    import mocap_graph.graph.overlap as OV
+
+    pools = []
+
+    class Counting(OV.ThreadPoolExecutor):
+        def __init__(self, *args, **kwargs):
+            pools.append(1)
+            super().__init__(*args, **kwargs)
+
+    monkeypatch.setattr(OV, "ThreadPoolExecutor", Counting)
     assert S.CHUNK < 1500
     setup, sim, pr = mg.simulate_five_finger_hand(1500, seed=5, ratio=20.0)
     a = mg.smooth(setup.model, sim.Y, pr, config=S.SmootherConfig(max_iter=3, warn=False, init="two-pass", restart=False, outliers=None))
+    n_on = len(pools)
     b = mg.smooth(setup.model, sim.Y, pr, config=S.SmootherConfig(max_iter=3, warn=False, init="two-pass", restart=False, outliers=None, overlap=False))
+    assert n_on > 0 and len(pools) == n_on  # overlap=False: no second thread anywhere
     assert a.objective == b.objective and len(a.history) == len(b.history)
     assert np.array_equal(a.estimate.X, b.estimate.X) and np.array_equal(a.estimate.Err, b.estimate.Err)
 

@@ -118,7 +118,7 @@ def log_det_gradient(problem: GraphProblem, Xp: list[np.ndarray], w: np.ndarray,
 
 def marginal_mode(problem: GraphProblem, Xp: list[np.ndarray], w: np.ndarray, *, max_iter: int = 20,
                   tol: float = 1e-3, step: float = 1e-5, max_step: float = 1.0,
-                  max_shift: float = 5.0) -> MarginalMode:
+                  max_shift: float = 5.0, overlap: bool = True) -> MarginalMode:
     """Newton iterations from (Xp, w) (normally the joint MAP) to the constants' marginal mode
     (module docstring). Needs frame variables and constants (``problem.nPa``, ``nWa`` > 0).
 
@@ -127,7 +127,8 @@ def marginal_mode(problem: GraphProblem, Xp: list[np.ndarray], w: np.ndarray, *,
     ends more than ``max_shift`` standard errors from the start stops the iterations, not
     converged: the correction is a second-order one, and that far from the MAP the Laplace
     approximation it rests on is not to be trusted (on gait2354 with its 180 constants, many
-    determined by the prior only, the plain iteration ran off by 50 standard errors)."""
+    determined by the prior only, the plain iteration ran off by 50 standard errors).
+    ``overlap``: as in :func:`.smoother.solve_linear`."""
     from .smoother import solve_linear
 
     if not (problem.nPa and problem.nWa):
@@ -139,7 +140,7 @@ def marginal_mode(problem: GraphProblem, Xp: list[np.ndarray], w: np.ndarray, *,
     converged = False
     se0 = None
     for _ in range(max_iter):
-        _, dw, chains, Rw = solve_linear(problem, Xp, w)
+        _, dw, chains, Rw = solve_linear(problem, Xp, w, overlap=overlap)
         Sig_W = upper_covariance(Rw)
         se = np.sqrt(np.diag(Sig_W))
         if se0 is None:

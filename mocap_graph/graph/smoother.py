@@ -1220,7 +1220,7 @@ def _to_marginal_mode(run: _Run, notes: list[str]) -> dict:
     F_map = run.F
     try:
         with np.errstate(all="ignore"):
-            mm = marginal_mode(run.work, run.Xp, run.w)
+            mm = marginal_mode(run.work, run.Xp, run.w, overlap=run.cfg.overlap)
             F = run.work.objective(mm.Xp, mm.w)
     except (np.linalg.LinAlgError, MocapGraphError) as exc:
         notes.append(f"the constants' marginal mode could not be computed ({exc}); the joint MAP is returned")
@@ -1753,10 +1753,11 @@ def solve_linear(problem: GraphProblem, Xp: list[np.ndarray], w: np.ndarray, chu
     return dX, dw, chains, Rw
 
 
-def marginals(problem: GraphProblem, Xp: list[np.ndarray], w: np.ndarray):
+def marginals(problem: GraphProblem, Xp: list[np.ndarray], w: np.ndarray, overlap: bool = True):
     """Marginal covariances at (Xp, w): ``(covs, cross, Sigma_W)`` with, per trial, ``covs[i]``
-    (T_i, nPa, nPa) and ``cross[i]`` (T_i, nPa, nWa) = Cov(X_k, W); ``Sigma_W`` (nWa, nWa)."""
-    _, _, chains, Rw = solve_linear(problem, Xp, w)
+    (T_i, nPa, nPa) and ``cross[i]`` (T_i, nPa, nWa) = Cov(X_k, W); ``Sigma_W`` (nWa, nWa).
+    ``overlap``: as in :func:`solve_linear`."""
+    _, _, chains, Rw = solve_linear(problem, Xp, w, overlap=overlap)
     Sig_W = upper_covariance(Rw)
     covs, cross = [], []
     for ch, X in zip(chains, Xp):
@@ -1782,7 +1783,7 @@ def _finish(problem: GraphProblem, Xp, w, F, cfg: SmootherConfig, history, conve
     m = problem.model
     p, c = problem.p_idx, problem.w_idx
     if cfg.marginals:
-        covs, cross, Sig_W = marginals(problem, Xp, w)
+        covs, cross, Sig_W = marginals(problem, Xp, w, cfg.overlap)
     estimates = []
     for i in range(problem.n_trials):
         T = problem.Ys[i].shape[0]
