@@ -18,6 +18,10 @@ the EKF, the reverse-time pass): :func:`in_background` runs one start in a worke
 the caller makes the others, and :class:`Memo` lets the two share a pass (with no constants to
 estimate, the two-pass and reverse starts are one EKF pass). When the caller stops, the worker's
 filter stops at its next chunk (``_signals.raise_if_cancelled``).
+
+Callers hold one BLAS thread limit (``_threads.single_threaded_blas``) around both threads: the
+limit is process-wide, and NumPy work of one thread outside a limit of its own would otherwise get
+one or all of BLAS's threads, and a different rounding, depending on where the other thread is.
 """
 
 from __future__ import annotations
