@@ -109,13 +109,9 @@ class ChainBuilder:
             self.d[i] = Ab[:, -1]
             col = n
             for sk in keys[1:]:
-                if w_key is not None and sk == w_key:
-                    self.U[i] = Ab[:, col:col + nW]
-                    col += nW
-                else:
-                    assert self.pos.get(sk) == i + 1, f"separator {sk} of frame {key} is not the next frame"
-                    self.S[i] = Ab[:, col:col + n]
-                    col += n
+                width = nW if w_key is not None and sk == w_key else n
+                self._separator(i, key, sk, Ab[:, col:col + width])
+                col += width
             assert col == Ab.shape[1] - 1, "separator dimensions do not add up"
 
     def chain(self) -> ConditionalChain:

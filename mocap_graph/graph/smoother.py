@@ -1438,7 +1438,7 @@ def _gauss_newton(problem: GraphProblem, cfg: SmootherConfig, Xp, w):
     while it < cfg.max_iter:
         it += 1
         damped = lam is not None and any(L.any() for L in lam)
-        kept: list | None = [] if lam is not None else None
+        kept: list | None = [] if damped else None  # the gains' Jacobians (needed when damped)
         dX, dw, chains, Rw = solve_linear(problem, Xp, w, damping=lam if damped else None, overlap=cfg.overlap,
                                           keep=kept)
         pred = model_decrease(chains, Rw, dw)

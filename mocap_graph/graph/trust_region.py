@@ -96,34 +96,11 @@ def _shares(problem: GraphProblem, i: int, X: np.ndarray, w: np.ndarray, a: int,
     return c
 
 
-def _predicted(problem: GraphProblem, i: int, X: np.ndarray, w: np.ndarray, dX: np.ndarray, dw: np.ndarray,
-               a: int, b: int) -> np.ndarray:
-    """Frames a..b-1's predicted decrease ``c_t(x) - m_t(δ)`` in the (reweighted) linear model."""
-    sc, M = problem._whiten[i]
-    wh = (None if sc is None else sc[a:b], None if M is None else M[a:b])
-    lin = problem.evaluate_block(problem.Ys[i][a:b], wh, X[a:b], w, jacobian=True)
-    e = lin.e_meas
-    el = e + np.einsum("tri,ti->tr", lin.A_meas, dX[a:b])
-    if dw.size:
-        el = el + lin.B_meas @ dw
-    pred = 0.5 * (np.sum(e**2, axis=1) - np.sum(el**2, axis=1))
-    lo, hi = max(a - 1, 0), min(b + 1, X.shape[0])
-    if hi - lo > 1:
-        eb, Ap, An = problem.brownian(X[lo:hi], jacobian=True)
-        ebl = eb + np.einsum("tri,ti->tr", Ap, dX[lo:hi - 1]) + np.einsum("tri,ti->tr", An, dX[lo + 1:hi])
-        _add_links(pred, 0.25 * (np.sum(eb**2, axis=1) - np.sum(ebl**2, axis=1)), lo, a, b)
-    if a == 0:
-        _, e_c = problem.prior_terms(X[0], w)
-        _, Jcp, Jcw = problem.prior_jacobians(X[0], w)
-        ecl = e_c + Jcp @ dX[0] + (Jcw @ dw if dw.size else 0.0)
-        pred[0] += 0.5 * float(e_c @ e_c - ecl @ ecl)
-    return pred
-
-
-def _predicted_from_blocks(problem: GraphProblem, X: np.ndarray, w: np.ndarray, dX: np.ndarray, dw: np.ndarray,
-                           blocks) -> np.ndarray:
-    """:func:`_predicted` of a whole trial from the linearisation the solve made at (X, w)
-    (its :class:`~.factors.FrameBlock` s, which partition the trial's frames and links)."""
+def _predicted(problem: GraphProblem, X: np.ndarray, w: np.ndarray, dX: np.ndarray, dw: np.ndarray,
+               blocks) -> np.ndarray:
+    """Each frame's predicted decrease ``c_t(x) - m_t(δ)`` (T,) in the (reweighted) linear model,
+    from a trial's linearisation at (X, w): :class:`~.factors.FrameBlock` s that partition its
+    frames and links, in time order (any iterable: the solve's, or made one by one)."""
     T = X.shape[0]
     pred = np.zeros(T)
     halves = []  # the links' halves, in link order (each link is in exactly one block)
@@ -160,17 +137,15 @@ def frame_gains(problem: GraphProblem, Xp_list: list[np.ndarray], w: np.ndarray,
     out = []
     for i, (X, d, Y) in enumerate(zip(Xp_list, dX, Xn)):
         T = X.shape[0]
-        act, pred = np.zeros(T), np.zeros(T)
-        kept = None if blocks is None else blocks[i]
+        act = np.zeros(T)
         for a in range(0, T, chunk):
             b = min(a + chunk, T)
             with np.errstate(all="ignore"):
                 act[a:b] = _shares(problem, i, X, w, a, b) - _shares(problem, i, Y, wn, a, b)
-            if kept is None:
-                pred[a:b] = _predicted(problem, i, X, w, d, dw, a, b)
-        if kept is not None:
-            pred = _predicted_from_blocks(problem, X, w, d, dw, kept)
-        out.append((act, pred))
+        kept = None if blocks is None else blocks[i]
+        if kept is None:  # linearise again, a chunk at a time
+            kept = (problem.linearize_frames(i, X, w, a, min(a + chunk, T)) for a in range(0, T, chunk))
+        out.append((act, _predicted(problem, X, w, d, dw, kept)))
     return out
 
 
