@@ -9,7 +9,7 @@ no step along the undamped direction lowers it by more), and the answer is the o
 long plain (monotone) run; the nonmonotone line search returns the lowest iterate; a
 descent that has not converged says so (``stop_reason``, ``converged``, a warning); at ratio 1,
 where plain Gauss-Newton needs 225 iterations on the 200-frame hand, the trust regions per frame
-converge within the cap of 50. They do not hold that every trial converges within the cap: on
+converge within 50 iterations per descent (half the default cap). They do not hold that every trial converges within the cap: on
 seed 1 (ratio 50) the smoother stops on ``rel_tol`` at a flat
 stretch 2.8e-3 above a long plain run's objective (measured; docs/method.md, 'Convergence'), so
 the optimum test holds for seed 0 only.
@@ -86,12 +86,12 @@ def test_same_optimum_as_a_long_plain_run(hand50):
 
 def test_ratio_one_converges_within_the_cap_to_the_long_plain_runs_optimum():
     # the original's settings: plain Gauss-Newton (frame_damping=False) needs far more than the
-    # cap of 50 iterations here (measured: 225); with a trust region per frame the default
-    # converges within the cap, and no higher than the long plain run
+    # default cap of 100 iterations here (measured: 225); with a trust region per frame the
+    # default converges within 50 per descent, and no higher than the long plain run
     setup, sim, pr = mg.simulate_five_finger_hand(FRAMES, seed=0, ratio=1.0)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", MocapGraphWarning)
-        res = mg.smooth(setup.model, sim.Y, pr, config=S.SmootherConfig(marginals=False))
+        res = mg.smooth(setup.model, sim.Y, pr, config=S.SmootherConfig(marginals=False, max_iter=50))
     assert res.converged and res.stop_reason == S.STOP_REL_TOL
     assert not any("did not converge" in str(w.message) for w in caught)
     assert any(h.damped_frames > 0 for h in res.history)

@@ -164,7 +164,10 @@ STARTS = ("filter", "two-pass", "reverse", "x0")
 class SmootherConfig:
     """Options of the batch smoother.
 
-    ``max_iter`` (50): Gauss-Newton iterations at most per solve; ``rel_tol`` (1e-6): stop when
+    ``max_iter`` (100, as GTSAM's optimizers): Gauss-Newton iterations at most per descent (with
+    the original's ratio 1 on 30 synthetic five-finger hands with known constants, 7 of the 30
+    needed more than 50 in a descent and none more than 100: docs/method.md, 'Convergence');
+    ``rel_tol`` (1e-6): stop when
     the decrease the Gauss-Newton model predicts for its full step, ``½ gᵀ (JᵀJ)⁻¹ g``
     (:func:`model_decrease`), is at most ``rel_tol * max(1, |F|)`` and the full step changes
     ``F`` by no more than that (a small decrease of ``F`` in one iteration is no sign of
@@ -230,7 +233,7 @@ class SmootherConfig:
     (docs/method.md, 'Convergence'). ``inf`` turns the check off.
     """
 
-    max_iter: int = 50
+    max_iter: int = 100
     rel_tol: float = 1e-6
     max_halvings: int = 30
     init: str = "auto"
