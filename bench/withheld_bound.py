@@ -29,7 +29,8 @@ causal estimator of its own model — mis-specified, lagging or diverged — not
 
 Per ``q / r``: the exact expected ratio for the mask drawn (:func:`exact_errors`), the isolated
 sample's steady-state value, and the ratio measured with ``mocap_graph.gauss_newton_filter`` and
-``mocap_graph.smooth`` on seeded trials simulated from the model. Prints a table and writes JSON.
+``mocap_graph.smooth`` (``outliers=None``: the plain Gaussian model, which the recursions describe)
+on seeded trials simulated from the model. Prints a table and writes JSON.
 """
 
 from __future__ import annotations
