@@ -68,12 +68,19 @@ above its start. On the 3-link arm, whose upper-arm hinge and elbow both swing t
 the original's settings ends on 3 of 60 seeded 300-frame trials with the two hinges' drift rates
 swapped (the upper arm's 0.07x, the elbow's 10x the truth), 400 nats below the maximum near the
 true noise, and the intervals cover 0.1-0.3 instead of 0.9 (docs/noise.md, 'Several maxima').
-So EM runs from the given noise and from ``starts - 1`` others, every std times ``10^u`` with
-``u`` from a scrambled Sobol sequence on ``[-start_spread, start_spread]`` (a factor of 10 either
-way by default), all on the data and outlier set of the given start, and keeps the highest
-``log p(Y)``. ``info["starts"]`` lists each start's maximum, iterations, whether EM stopped because no step
-along its direction raised ``log p(Y)`` (``stalled``) and its estimate; a warning
-says when only one start reached the highest of several maxima. Cost: ``starts`` times one EM
+So EM runs from the given noise and from ``starts - 1`` others, all on the data and outlier set
+of the given start, and keeps the highest ``log p(Y)``: ``starts - 2`` with every std times
+``10^u``, ``u`` from a scrambled Sobol sequence on ``[-start_spread, start_spread]`` (a factor of
+10 either way by default), and last the *loose corner*, every std times ``10^start_spread``.
+From a loose noise the smoother's posterior is broad, so its first solve does not yet pin the
+weakly determined constants to the training samples, and EM tightens the noise from above (a
+continuation in the noise level, as in deterministic annealing); a Sobol point in many
+dimensions is almost never near that corner. On the real hand recording from the original's
+settings the given start and the Sobol ones ended 3 495 nats or more below the loose corner's
+maximum; the given start's noise predicts withheld samples 1.5x worse (docs/noise.md, 'Hand
+recording'). ``info["starts"]`` lists each start's maximum, iterations, whether EM stopped
+because no step along its direction raised ``log p(Y)`` (``stalled``) and its estimate; a
+warning says when only one start reached the highest of several maxima. Cost: ``starts`` times one EM
 run (the later outlier rounds and the curvature only once).
 
 Several trials (``Ys`` a list) share ``θ`` and the constants (:func:`~.graph.smoother.smooth_trials`).
@@ -404,15 +411,19 @@ def _mask_outliers(model: KinematicModel, Ys: list[np.ndarray], masks: list[np.n
 
 
 def _spread_starts(th: _Theta, n: int, decades: float) -> list[_Theta]:
-    """``n`` further EM starts: every noise std of ``th`` times ``10^(decades·u)``, ``u`` in
-    [-1, 1] from a scrambled Sobol sequence (seed 0: the same starts every run); the first
-    frame's prior unchanged."""
+    """``n`` further EM starts: ``n - 1`` with every noise std of ``th`` times
+    ``10^(decades·u)``, ``u`` in [-1, 1] from a scrambled Sobol sequence (seed 0: the same starts
+    every run), and last the loose corner, every std times ``10^decades`` (module docstring,
+    'Several maxima'); the first frame's prior unchanged."""
     if n <= 0:
         return []
     from scipy.stats import qmc
 
     d = th.uV.size + th.uR.size
-    U = 2.0 * qmc.Sobol(d, scramble=True, seed=0).random_base2(int(np.ceil(np.log2(n))))[:n] - 1.0
+    k = n - 1
+    U = (2.0 * qmc.Sobol(d, scramble=True, seed=0).random_base2(int(np.ceil(np.log2(k))))[:k] - 1.0 if k
+         else np.zeros((0, d)))
+    U = np.vstack([U, np.ones((1, d))])
     step = 2.0 * np.log(10.0) * decades * U  # in log-variance: twice the log-std
     return [_Theta(th.uV + u[:th.uV.size], th.uR + u[th.uV.size:], th.x0p.copy(), th.s0p.copy()) for u in step]
 

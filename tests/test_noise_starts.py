@@ -68,6 +68,20 @@ def test_spread_starts_scale_every_std_within_the_spread_and_repeat():
     assert _spread_starts(th, 0, 1.0) == []
 
 
+def test_the_last_start_is_every_std_looser_by_the_spread():
+    """The loose corner (module docstring, 'Several maxima'): every std times 10^spread, the
+    first frame's prior unchanged; with one further start it is the only one."""
+    th = _Theta(np.log([1.0, 4.0]), np.log([0.01, 0.25, 1.0]), np.zeros(3), np.ones(3))
+    for n, spread in ((1, 1.0), (3, 1.0), (4, 0.5)):
+        last = _spread_starts(th, n, spread)[-1]
+        np.testing.assert_allclose(np.exp(0.5 * last.uV), 10.0**spread * np.exp(0.5 * th.uV), rtol=1e-12)
+        np.testing.assert_allclose(np.exp(0.5 * last.uR), 10.0**spread * np.exp(0.5 * th.uR), rtol=1e-12)
+        np.testing.assert_array_equal(last.s0p, th.s0p)
+    # the others are the Sobol points: not a scaled copy of the given noise
+    others = _spread_starts(th, 3, 1.0)[:-1]
+    assert all(np.ptp(np.concatenate([s.uV - th.uV, s.uR - th.uR])) > 0.1 for s in others)
+
+
 def test_a_start_the_smoother_cannot_solve_is_dropped_not_raised():
     """Starts 8 decades off leave double precision (the smoother refuses them): they are
     recorded as failed, and the given start's estimate is returned."""
