@@ -489,6 +489,10 @@ def cmd_fit(args: argparse.Namespace) -> int:
             from .errors import OptionError
 
             raise OptionError("--estimate-noise is not available with --scale (the scaling sets its own priors)")
+        if args.noise_starts is not None and not args.estimate_noise:
+            from .errors import OptionError
+
+            raise OptionError(f"--noise-starts {args.noise_starts} needs --estimate-noise")
         if args.scale is not None:
             from .fit import load_model
             from .scaling import export_scaled_osim, fit_scaled, scale_model, setup_groups
@@ -504,7 +508,8 @@ def cmd_fit(args: argparse.Namespace) -> int:
         else:
             res = fit(args.model, args.data, static=args.static, mapping=args.map, method=args.method,
                       up_axis=args.up_axis, estimate=args.estimate, progress=bar,
-                      noise="estimate" if args.estimate_noise else "given")
+                      noise="estimate" if args.estimate_noise else "given",
+                      noise_options=None if args.noise_starts is None else {"starts": args.noise_starts})
     finally:
         bar.close()
     print(res.summary())
@@ -665,6 +670,9 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--estimate-noise", action="store_true",
                    help="estimate the marker noise and the joints' drift rates from the trials (EM on the "
                         "smoother, docs/noise.md; writes noise.json)")
+    f.add_argument("--noise-starts", type=int, default=None, metavar="N",
+                   help="EM's starts with --estimate-noise (default 4: the given noise, Sobol points and the "
+                        "loose corner; raise it when EM warns that a higher maximum may exist)")
     f.add_argument("--plots", action="store_true", help="also write PNG figures (extra 'plot')")
     f.add_argument("--scale", nargs="?", const=True, default=None, metavar="SETUP",
                    help="estimate per-body scale factors (an .osim model; optionally OpenSim's Scale setup "

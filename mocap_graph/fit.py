@@ -36,7 +36,7 @@ from __future__ import annotations
 import time as _time
 import warnings
 import xml.etree.ElementTree as ET
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -55,6 +55,10 @@ __all__ = ["ESTIMATE_CHOICES", "METHOD_CHOICES", "NOISE_CHOICES", "FitResult", "
 ESTIMATE_CHOICES = ("markers", "all", "none")
 METHOD_CHOICES = ("smoother", "filter", "both")
 NOISE_CHOICES = ("given", "estimate")
+# EM's options a fit passes on (noise_options=): the rest are the fit's own (the per-marker and
+# per-entry layout noise.json is written in, the mode, the smoother's config, the first solve)
+NOISE_OPTIONS = ("starts", "start_spread", "max_iterations", "tol", "uncertainty", "outlier_rounds", "accelerate",
+                 "max_halvings")
 _MM = {"m": 1000.0, "cm": 10.0, "mm": 1.0}
 
 
@@ -592,7 +596,7 @@ def _check_located(model: KinematicModel, Ys: list[np.ndarray], marker_names: Se
 def fit(model: Any, trials: Any, *, static: Any = None, mapping: Any = None, method: str = "smoother",
         priors: Priors | None = None, up_axis: str | None = None, estimate: str = "markers",
         progress: Callable[[str], None] | None = None, config: Any = None, scale: Any = None,
-        noise: str = "given") -> FitResult:
+        noise: str = "given", noise_options: Mapping[str, Any] | None = None) -> FitResult:
     """Fit ``model`` to the marker ``trials`` (module docstring; docs/fit.md).
 
     ``model``: see :func:`load_model`. ``trials``, ``static``: one or several marker files
@@ -615,6 +619,10 @@ def fit(model: Any, trials: Any, *, static: Any = None, mapping: Any = None, met
     gives them by group. ``noise``: ``"given"`` (the priors' ``V`` and ``R``) or ``"estimate"``
     (from the trials, by EM on the smoother, starting at the priors' noise: per marker and per
     time-varying entry, :func:`~mocap_graph.noise.estimate_noise`; needs the smoother).
+    ``noise_options``: with ``noise="estimate"``, EM's options passed on to
+    :func:`~mocap_graph.noise.estimate_noise` (``NOISE_OPTIONS``: ``starts``, ``start_spread``,
+    ``max_iterations``, ``tol``, ``uncertainty``, ``outlier_rounds``, ``accelerate``,
+    ``max_halvings``), e.g. ``{"starts": 8}`` when EM warns that a higher maximum may exist.
 
     Raises :class:`~mocap_graph.errors.OptionError` for options and irreconcilable units or
     names, :class:`~mocap_graph.errors.DataShapeError` when a moving segment has no marker in
@@ -636,6 +644,7 @@ def fit(model: Any, trials: Any, *, static: Any = None, mapping: Any = None, met
         raise OptionError("noise='estimate' needs the smoother: method 'smoother' or 'both', got 'filter'")
     if noise == "estimate" and scale is not None:
         raise OptionError("noise='estimate' is not available with scale= (the scaling sets its own priors)")
+    noise_kw = _check_noise_options(noise, noise_options)
     if up_axis is not None:
         from .mapping import axis_vector
 
@@ -793,7 +802,7 @@ def fit(model: Any, trials: Any, *, static: Any = None, mapping: Any = None, met
                                w_init=problem.x0[problem.w_idx])
         wlist += list(sm.warnings) + [str(w.message) for w in caught if str(w.message) not in sm.warnings]
         if noise == "estimate":
-            noise_est = _estimate_noise(mk, Ys, pr, mode, cfg, sm, say, wlist, notes, lm)
+            noise_est = _estimate_noise(mk, Ys, pr, mode, cfg, sm, say, wlist, notes, lm, noise_kw)
             sm, pr = noise_est.result, noise_est.priors
         iterations, converged = sm.iterations, bool(sm.converged)
         ests = list(sm.estimates)
@@ -832,16 +841,42 @@ def fit(model: Any, trials: Any, *, static: Any = None, mapping: Any = None, met
                      filter_estimates=filt, comparison=comparison, fitted_model=mk, noise=noise_est)
 
 
+def _check_noise_options(noise: str, options: Mapping[str, Any] | None) -> dict[str, Any]:
+    """``fit``'s ``noise_options`` as keyword arguments of ``estimate_noise``, their names and
+    values checked before any solve (by ``estimate_noise``'s own check, the others at their
+    defaults)."""
+    if options is None:
+        return {}
+    if not isinstance(options, Mapping):
+        raise OptionError(f"noise_options must be a mapping of EM options, got {type(options).__name__}")
+    if noise != "estimate":
+        raise OptionError(f"noise_options are EM's options: they need noise='estimate', got noise={noise!r}")
+    bad = [k for k in options if k not in NOISE_OPTIONS]
+    if bad:
+        raise OptionError(f"noise_options: unknown option(s) {', '.join(map(repr, bad))}; "
+                          f"expected some of {', '.join(NOISE_OPTIONS)}")
+    import inspect
+
+    from .noise import _check_options, estimate_noise
+
+    sig = inspect.signature(estimate_noise).parameters
+    _check_options("sensor", "entry", **{k: options.get(k, sig[k].default) for k in NOISE_OPTIONS})
+    return dict(options)
+
+
 def _estimate_noise(mk: KinematicModel, Ys: list[np.ndarray], pr: Priors, mode: int, cfg: Any, sm: Any,
-                    say: Callable[[str], None], wlist: list[str], notes: list[str], lm: LoadedModel) -> Any:
+                    say: Callable[[str], None], wlist: list[str], notes: list[str], lm: LoadedModel,
+                    options: dict[str, Any]) -> Any:
     """EM on the smoother from the priors' noise; the smoother's answer ``sm`` at that noise
-    (from the fit's own start) stands in for EM's first solve when the priors are diagonal."""
+    (from the fit's own start) stands in for EM's first solve when the priors are diagonal;
+    ``options``: EM's own (``fit``'s ``noise_options``)."""
     from .initial_pose import _position_sensors
     from .noise import estimate_noise
 
     diagonal = all(np.count_nonzero(M - np.diag(np.diag(M))) == 0 for M in (pr.R, pr.V))
     say("noise levels by EM on the smoother (docs/noise.md) ...")
-    est = estimate_noise(mk, Ys, pr, mode=mode, config=replace(cfg, warn=False), initial=sm if diagonal else None)
+    est = estimate_noise(mk, Ys, pr, mode=mode, config=replace(cfg, warn=False), initial=sm if diagonal else None,
+                         **options)
     wlist += list(est.warnings)
     k = _MM.get(lm.units, 1.0)
     names = mk.sensor_names()

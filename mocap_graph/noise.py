@@ -429,7 +429,7 @@ def _spread_starts(th: _Theta, n: int, decades: float) -> list[_Theta]:
 
 
 def _check_options(per: str, drift: str, max_iterations, tol, uncertainty: str, outlier_rounds,
-                   starts=1, start_spread=1.0) -> None:
+                   starts=1, start_spread=1.0, max_halvings=6, accelerate=True) -> None:
     if per not in ("sensor", "axis"):
         raise OptionError(f"per must be 'sensor' or 'axis', got {per!r}")
     if drift not in ("entry", "joint"):
@@ -444,6 +444,10 @@ def _check_options(per: str, drift: str, max_iterations, tol, uncertainty: str, 
     if (not isinstance(start_spread, (int, float)) or isinstance(start_spread, bool) or not np.isfinite(start_spread)
             or start_spread <= 0):
         raise OptionError(f"start_spread must be a finite number > 0 (decades), got {start_spread!r}")
+    if not isinstance(max_halvings, (int, np.integer)) or isinstance(max_halvings, bool) or max_halvings < 0:
+        raise OptionError(f"max_halvings must be an integer >= 0, got {max_halvings!r}")
+    if not isinstance(accelerate, (bool, np.bool_)):
+        raise OptionError(f"accelerate must be True or False, got {accelerate!r}")
 
 
 def _check_initial(initial: SmootherResult, full: GraphProblem) -> None:
@@ -499,7 +503,8 @@ def estimate_noise(model: KinematicModel, Ys, priors: Priors, *, per: str = "sen
     its outlier rounds, the most expensive step on a long trial) — its data, priors (diagonal),
     mode and rotations must be those given here. Returns a :class:`NoiseEstimate`.
     """
-    _check_options(per, drift, max_iterations, tol, uncertainty, outlier_rounds, starts, start_spread)
+    _check_options(per, drift, max_iterations, tol, uncertainty, outlier_rounds, starts, start_spread, max_halvings,
+                   accelerate)
     cfg = config or SmootherConfig()
     Ys = [Ys] if isinstance(Ys, np.ndarray) and np.ndim(Ys) == 2 else list(Ys)
     base = check_priors(model, priors)
@@ -851,7 +856,8 @@ def _maxima_notes(start_log: list[dict]) -> list[str]:
     out = []
     if reached == 1 and np.any(L < L[best] - SAME_MAXIMUM_NATS):
         out.append(f"log p(Y) has several maxima in the noise levels and only 1 of {len(L)} EM starts reached the "
-                   "highest: a higher one may exist (raise starts)")
+                   "highest: a higher one may exist (raise starts: estimate_noise(starts=N), "
+                   "fit(noise_options={'starts': N}) or mocap-graph fit --noise-starts N)")
     return out
 
 

@@ -4,6 +4,7 @@ issue-12 CLI fixes (``hand --frames -995``, ``demo --out DIR``)."""
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import subprocess
@@ -260,8 +261,9 @@ def test_fit_export_osim_writes_a_model_opensim_loads_with_our_markers(data_dir,
 
 
 def test_fit_estimate_noise_flag_is_passed_to_fit_and_noise_json_written(monkeypatch, tmp_path, capsys):
-    """``fit --estimate-noise`` is ``fit(..., noise="estimate")`` (the CLI a thin shell; the
-    model here is a Python one, so fit is wrapped to use it), and its noise.json is written."""
+    """``fit --estimate-noise [--noise-starts N]`` is ``fit(..., noise="estimate",
+    noise_options={"starts": N})`` (the CLI a thin shell; the model here is a Python one, so fit
+    is wrapped to use it), and its noise.json is written with EM's N starts."""
     import mocap_graph.fit as fit_module
     from mocap_graph.io.writers import write_trc
     from mocap_graph.priors import physical_priors
@@ -271,20 +273,29 @@ def test_fit_estimate_noise_flag_is_passed_to_fit_and_noise_json_written(monkeyp
     real, seen = fit_module.fit, []
 
     def wrapped(model, trials, **kw):
-        seen.append(kw["noise"])
-        return real(m, data, priors=physical_priors(m, 0.01, x0=x0), estimate="none", noise=kw["noise"])
+        seen.append((kw["noise"], kw["noise_options"]))
+        return real(m, data, priors=physical_priors(m, 0.01, x0=x0), estimate="none", noise=kw["noise"],
+                    noise_options=kw["noise_options"])
 
     monkeypatch.setattr(fit_module, "fit", wrapped)
     trc = tmp_path / "walk.trc"
     write_trc(trc, data)
     model_file = tmp_path / "model.toml"
     model_file.write_text("# stands in: fit is wrapped\n")
-    for flag, expect in (([], "given"), (["--estimate-noise"], "estimate")):
+    for flag, expect, options in (([], "given", None), (["--estimate-noise", "--noise-starts", "2"], "estimate",
+                                                        {"starts": 2})):
         out = tmp_path / f"out_{expect}"
         assert main(["fit", str(model_file), str(trc), "--out", str(out), *flag]) == 0
-        assert seen[-1] == expect
+        assert seen[-1] == (expect, options)
         assert (out / "noise.json").exists() == (expect == "estimate")
     assert "noise estimated by EM" in capsys.readouterr().out
+    assert len(json.loads((tmp_path / "out_estimate" / "noise.json").read_text())["starts"]) == 2
+    n_runs = len(seen)
+    assert main(["fit", str(model_file), str(trc), "--noise-starts", "2", "--out", str(tmp_path / "y")]) == 2
+    assert "--noise-starts 2 needs --estimate-noise" in capsys.readouterr().err and len(seen) == n_runs
+    assert main(["fit", str(model_file), str(trc), "--estimate-noise", "--noise-starts", "0",
+                 "--out", str(tmp_path / "z")]) == 2
+    assert "starts must be an integer >= 1, got 0" in capsys.readouterr().err
     osim = tmp_path / "model.osim"  # --scale's own check wants an .osim; refused before it is read
     osim.write_text("<OpenSimDocument/>\n")
     assert main(["fit", str(osim), str(trc), "--estimate-noise", "--scale", "--out", str(tmp_path / "x")]) == 2

@@ -303,13 +303,14 @@ def test_fit_estimates_the_noise_from_the_trial(tmp_path):
     """``noise="estimate"``: markers with 2 mm noise under the default 10 mm noise model; EM
     finds each marker's noise within 15% (300 frames x 3 axes per marker), the priors returned
     hold it, the summary names it, noise.json has it in mm, and the filter of method='both' runs
-    at the estimated noise."""
+    at the estimated noise. EM from the given noise alone (``noise_options``: the estimate, not
+    the starts, which are tests/test_noise_starts.py's)."""
     from mocap_graph.priors import physical_priors
 
     m, x0, X, data = _pelvis_knee(300, noise_m=0.002, seed=1)
     pr = physical_priors(m, 0.01, x0=x0)
-    r = fit(m, data, priors=pr, estimate="none", noise="estimate", method="both")
-    assert r.noise is not None
+    r = fit(m, data, priors=pr, estimate="none", noise="estimate", method="both", noise_options={"starts": 1})
+    assert r.noise is not None and len(r.noise.info["starts"]) == 1
     for n in ("m1", "m2", "m3", "m4", "m5"):
         assert r.noise.sensor_std[n] == pytest.approx(0.002, rel=0.15), (n, r.noise.sensor_std[n])
     rows = m.sensor_r_rows(m.sensor_names().index("m4"))
@@ -330,6 +331,14 @@ def test_fit_estimates_the_noise_from_the_trial(tmp_path):
         fit(m, data, priors=pr, estimate="none", noise="estimate", method="filter")
     with pytest.raises(OptionError, match="noise must be one of"):
         fit(m, data, priors=pr, noise="guess")
+    with pytest.raises(OptionError, match="unknown option.*'per'.*expected some of starts"):
+        fit(m, data, priors=pr, noise="estimate", noise_options={"per": "axis"})
+    with pytest.raises(OptionError, match="need noise='estimate', got noise='given'"):
+        fit(m, data, priors=pr, noise_options={"starts": 2})
+    for bad, msg in (({"tol": -1.0}, "tol must be"), ({"accelerate": "yes"}, "accelerate must be True or False"),
+                     ({"max_halvings": -1}, "max_halvings must be an integer >= 0")):
+        with pytest.raises(OptionError, match=msg):
+            fit(m, data, priors=pr, noise="estimate", noise_options=bad)
 
 
 def test_load_model_reads_the_shipped_model_files():

@@ -392,7 +392,8 @@ def test_several_trials_share_the_noise():
     sims = [simulate_noise_model(m, 60, x_first=np.zeros(m.nX), drift_std=drift, sensor_std=ss, seed=rng)
             for _ in range(3)]
     start = Priors(np.zeros(m.nX), np.diag(np.where(tv, 100.0, 4.0)), np.diag(np.where(tv, 4.0, 0.0)), np.eye(m.nR))
-    est = estimate_noise(m, [s.Y for s in sims], start, config=PLAIN, per="axis", drift="joint")
+    # one start: the pooling, not the starts (tests/test_noise_starts.py)
+    est = estimate_noise(m, [s.Y for s in sims], start, config=PLAIN, per="axis", drift="joint", starts=1)
     assert len(est.result.estimates) == 3
     assert np.all(np.diff(est.log_likelihood) >= 0)
     # per axis: 9 rows; per joint: body.translation (3 entries) and reach.translation (1)
@@ -404,7 +405,7 @@ def test_several_trials_share_the_noise():
     for n, v in est.drift_std.items():
         assert abs(v - 0.8) < 3 * est.drift_std_se[n], n
     # the pooled statistics count every trial's frames: 3 x 59 Brownian links per entry
-    single = estimate_noise(m, sims[0].Y, start, config=PLAIN, uncertainty="none", per="axis", drift="joint")
+    single = estimate_noise(m, sims[0].Y, start, config=PLAIN, uncertainty="none", per="axis", drift="joint", starts=1)
     assert est.info["n_observed_rows"] == pytest.approx(3 * single.info["n_observed_rows"], rel=0.02)
 
 
@@ -413,7 +414,9 @@ def test_withheld_marker_error_with_estimated_noise_near_the_best_hand_tuned_set
     """The 3-link arm (smooth motion, not the smoother's random walk): 10% of the samples
     withheld; the RMS error at the withheld marker samples of the smoother with the noise
     estimated from the original-style settings (ratio 1) and from settings 10x too loose
-    (datR, datV x10) is within 10% of the best of a grid of ratio x datV."""
+    (datR, datV x10) is within 10% of the best of a grid of ratio x datV. EM from the given noise
+    alone: the estimate, not the starts (tests/test_noise_starts.py; measured: 0.913x the grid's
+    best from either setting with 1, 2 or 4 starts)."""
     arm, sim, pr_true = mg.simulate_three_link(300, seed=3)
     m = arm.model
     Y_train, mask = withhold(m, sim.Y, 0.10, seed=3)
@@ -432,7 +435,7 @@ def test_withheld_marker_error_with_estimated_noise_near_the_best_hand_tuned_set
     best = min(grid.values())
     for datR, datV, ratio in ((arm.datR, arm.datV, 1.0), ((0.0, 10 * arm.datR[1]), 10 * arm.datV, arm.ratio)):
         start = mg.compressed_priors(m, arm.dt, arm.datS, datR, datV, ratio, x0=x0)
-        est = _quiet(estimate_noise, m, Y_train, start, uncertainty="none", tol=1e-4)
+        est = _quiet(estimate_noise, m, Y_train, start, uncertainty="none", tol=1e-4, starts=1)
         assert rms(est.result) <= 1.10 * best, (rms(est.result), best, grid)
 
 
