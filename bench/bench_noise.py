@@ -85,29 +85,32 @@ def hand_grid(m, Y, Y_train, mask) -> list[dict]:
     return out
 
 
-def bench_hand_grid_only(frames: int) -> dict:
+def bench_hand_grid_only(frames: int, withhold_seed: int = 0) -> dict:
     from mocap_graph.data import load_mat
 
     m = mg.KinematicModel.from_segment_matrix(load_mat("reference/ref_hand.mat")["segment"])
     Y = load_mat("seed/hand_data.mat")["data"].T[:frames]
-    Y_train, mask = withhold(m, Y, 0.10, seed=0)
+    Y_train, mask = withhold(m, Y, 0.10, seed=withhold_seed)
     grid = hand_grid(m, Y, Y_train, mask)
-    return {"problem": f"hand_grid_{Y.shape[0]}", "grid": grid, "grid_best_rms": min(g["rms"] for g in grid)}
+    return {"problem": f"hand_grid_{Y.shape[0]}", "withhold_seed": withhold_seed, "grid": grid,
+            "grid_best_rms": min(g["rms"] for g in grid)}
 
 
 def bench_hand(frames: int, uncertainty: str = "curvature", start: str = "original", grid: bool = False,
-               max_iterations: int = 100) -> dict:
+               max_iterations: int = 100, withhold_seed: int = 0) -> dict:
     """``start``: EM from the original's settings (datR [0, 50], datV 1, ratio 1) or from
     settings 10x too loose (datR [0, 500], datV 10, ratio 1); ``grid``: also the withheld-marker
     error of the default smoother over :data:`HAND_GRID`; ``max_iterations``: EM's cap (a
     bounded run measures the time per iteration, not the converged noise). From the original's
-    settings the timed solve is EM's own first solve (``initial=``): EM's seconds exclude it."""
+    settings the timed solve is EM's own first solve (``initial=``): EM's seconds exclude it.
+    ``withhold_seed``: the seed of the 10% of marker samples withheld (the same mask for EM, the
+    fixed settings and the grid)."""
     from mocap_graph.data import load_mat
 
     seg = load_mat("reference/ref_hand.mat")["segment"]
     m = mg.KinematicModel.from_segment_matrix(seg)
     Y = load_mat("seed/hand_data.mat")["data"].T[:frames]
-    Y_train, mask = withhold(m, Y, 0.10, seed=0)
+    Y_train, mask = withhold(m, Y, 0.10, seed=withhold_seed)
     original = mg.compressed_priors(m, 1 / 66, [10, 50], [0, 50], 1.0, 1.0)
     ratio50 = mg.compressed_priors(m, 1 / 66, [10, 50], [0, 50], 1.0, 50.0)
     em_start = original if start == "original" else mg.compressed_priors(m, 1 / 66, [10, 50], [0, 500], 10.0, 1.0)
@@ -119,6 +122,7 @@ def bench_hand(frames: int, uncertainty: str = "curvature", start: str = "origin
                                               max_iterations=max_iterations, initial=first))
     row = _em_row(f"hand_recording_{Y.shape[0]}_from_{start}", est, t_em, t_solve)
     row["max_iterations"] = max_iterations
+    row["withhold_seed"] = withhold_seed
     row["first_solve_reused"] = first is not None
     errs = {k: prediction_errors(r.estimate, Y, mask).summary()
             for k, r in (("original", before), ("ratio50", at50), ("estimated", est.result))}
@@ -382,6 +386,8 @@ def main(argv=None) -> int:
                     help="EM iterations at most on the hand (bounded: the time per iteration only)")
     ap.add_argument("--hand-grid", action="store_true", help="also the hand-tuned grid of ratio x datV")
     ap.add_argument("--hand-grid-only", action="store_true", help="only the hand-tuned grid (no EM)")
+    ap.add_argument("--hand-withhold-seed", type=int, default=0,
+                    help="seed of the hand's 10%% withheld marker samples (one mask for EM, the fixed settings and the grid)")
     ap.add_argument("--study", type=int, default=0, help="seeds of the recovery study (0: none)")
     ap.add_argument("--study-first-seed", type=int, default=0,
                     help="the study's first seed (parts of one study on separate cores; join with --study-merge)")
@@ -420,11 +426,11 @@ def main(argv=None) -> int:
         args.skip_hand, args.synthetic_frames, args.study = True, 0, 0
         vars(args).update(settings)
     if args.hand_grid_only:
-        rows.append(bench_hand_grid_only(args.hand_frames))
+        rows.append(bench_hand_grid_only(args.hand_frames, args.hand_withhold_seed))
         keep(rows[-1])
     elif not args.skip_hand:
         rows.append(bench_hand(args.hand_frames, args.hand_uncertainty, args.hand_start, args.hand_grid,
-                               args.hand_max_iterations))
+                               args.hand_max_iterations, args.hand_withhold_seed))
         keep(rows[-1])
     if args.synthetic_frames:
         rows.append(bench_synthetic(args.synthetic_model, args.synthetic_frames, args.synthetic_max_iterations))
