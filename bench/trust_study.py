@@ -108,12 +108,18 @@ def trial_data(seed: int, ratio: float, n_frames: int, noise: float | None = Non
     return m, sim, priors
 
 
+def training_data(seed: int, model, sim):
+    """(Y_train, mask): the trial's marker samples with 10% withheld at random (``mask`` True at
+    the withheld ones), drawn from the trial's seed — the same samples whatever the setting."""
+    return val.withhold(model, sim.Y, WITHHELD_FRACTION, seed=10_000 + seed)
+
+
 def run_trial(seed: int, setting: str, n_frames: int, noise: float | None = None,
               calibrated: bool = False) -> dict:
     """One seed, one setting: the filter and the default smoother on 90% of the samples."""
     ratio = SETTINGS[setting]
     m, sim, priors = trial_data(seed, ratio, n_frames, noise, calibrated)
-    Y_train, mask = val.withhold(m, sim.Y, WITHHELD_FRACTION, seed=10_000 + seed)
+    Y_train, mask = training_data(seed, m, sim)
     row: dict = dict(seed=seed, setting=setting, ratio=ratio, frames=n_frames,
                      noise=float(FAMILY_NOISE if noise is None else noise),
                      calibrated=bool(calibrated),

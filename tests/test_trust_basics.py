@@ -227,3 +227,62 @@ def test_trust_study_parts_merge_into_the_whole_study_and_report_the_noise_floor
     with pytest.raises(SystemExit):  # argparse: the message names --merge and the file
         ts.main(["--merge", p0, str(tmp_path / "missing.json"), "--out", str(tmp_path / "x.json")])
     assert "--merge" in capsys.readouterr().err
+
+
+def test_constants_bound_uses_the_studys_samples_and_a_calibrated_model():
+    """``bench/constants_bound.py``: the smoother told the true constants is compared with the
+    trust study's estimating filter on the study's own withheld samples (the same mask and data
+    as ``trust_study.run_trial`` for that seed), with every constant known in its model and none
+    in the filter's; its predictions are better than that filter's and worse than the noise-free
+    truth's (seeded; 150 frames, ratio 50)."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "bench"))
+    import constants_bound as cb
+    import trust_study as ts
+    from mocap_graph import validation as val
+
+    row = cb.run_trial(3, "ratio50", 150)
+    m, sim, priors = ts.trial_data(3, 50.0, 150)
+    Y_train, mask = ts.training_data(3, m, sim)
+    assert row["withheld"] == int(mask.sum()) > 0
+    assert row["constants_known_model"] == 0 and row["constants_estimated"] == m.constant_indices.size > 0
+    f = mg.gauss_newton_filter(m, Y_train, priors)
+    assert row["filter_rms"] == pytest.approx(val.prediction_errors(f, sim.Y, mask).rms, rel=1e-12)
+    assert row["oracle_rms"] < row["known_smoother_rms"] < row["filter_rms"]
+    for who, short in (("known_smoother", "known"), ("known_filter", "known_filter"), ("oracle", "oracle")):
+        for k in ("rms", "median", "p99"):
+            assert row[f"{short}_{k}_ratio"] == pytest.approx(row[f"{who}_{k}"] / row[f"filter_{k}"])
+    lines = cb.summary([row], ("ratio50",))
+    assert lines[0]["trials"] == 1 and lines[0]["known_rms_ratio_median"] == row["known_rms_ratio"]
+
+
+def test_constants_bound_parts_merge_into_the_whole_run(tmp_path):
+    """``bench/constants_bound.py --first-seed`` parts joined by ``--merge`` give the rows and the
+    summary of one run over the same seeds; a repeated seed or other frames are refused, naming
+    the file."""
+    import json
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "bench"))
+    import constants_bound as cb
+
+    common = ["--frames", "40", "--settings", "ratio50"]
+    whole, p0, p1 = (str(tmp_path / f) for f in ("whole.json", "p0.json", "p1.json"))
+    ref = cb.main(common + ["--trials", "2", "--out", whole])
+    cb.main(common + ["--trials", "1", "--first-seed", "1", "--out", p1])
+    cb.main(common + ["--trials", "1", "--first-seed", "0", "--out", p0])
+    merged = cb.main(["--merge", p1, p0, "--out", str(tmp_path / "merged.json")])
+    keys = ("seed", "setting", "filter_rms", "known_smoother_rms", "oracle_rms", "known_rms_ratio")
+    assert [{k: r[k] for k in keys} for r in merged["rows"]] == [{k: r[k] for k in keys} for r in ref["rows"]]
+    assert merged["summary"] == ref["summary"] and merged["settings"]["seeds"] == [0, 1]
+    with pytest.raises(ValueError, match="seed 0 is also in"):
+        cb.merge([p0, whole])
+    rep = json.loads(Path(p1).read_text())
+    rep["settings"]["frames"] = 41
+    other = tmp_path / "other.json"
+    other.write_text(json.dumps(rep))
+    with pytest.raises(ValueError, match="other.json.*settings.frames"):
+        cb.merge([p0, str(other)])
