@@ -39,7 +39,6 @@ import json
 import statistics
 import sys
 import time
-import warnings
 from pathlib import Path
 
 import numpy as np
@@ -50,7 +49,7 @@ sys.path.insert(0, str(ROOT / "bench"))
 
 import mocap_graph as mg  # noqa: E402
 from mocap_graph import validation as val  # noqa: E402
-from trust_study import SETTINGS, WITHHELD_FRACTION, training_data, trial_data  # noqa: E402
+from trust_study import SETTINGS, WITHHELD_FRACTION, timed_smooth, training_data, trial_data  # noqa: E402
 
 
 def _stats(prefix: str, e) -> dict:
@@ -73,12 +72,7 @@ def run_trial(seed: int, setting: str, n_frames: int) -> dict:
     f = mg.gauss_newton_filter(m, Y_train, priors)
     row["filter_seconds"] = time.perf_counter() - t0
     fk = mg.gauss_newton_filter(mk, Y_train, priors_k)
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        t0 = time.perf_counter()
-        sk = mg.smooth(mk, Y_train, priors_k)
-        row["known_smoother_seconds"] = time.perf_counter() - t0
-    row["known_smoother_warnings"] = [f"{w.category.__name__}: {w.message}" for w in caught]
+    sk, row["known_smoother_seconds"], row["known_smoother_warnings"] = timed_smooth(mk, Y_train, priors_k)
     row.update(known_smoother_converged=bool(sk.converged), known_smoother_iterations=len(sk.history))
     row.update(_stats("filter", val.prediction_errors(f, sim.Y, mask)))
     row.update(_stats("known_filter", val.prediction_errors(fk, sim.Y, mask)))
@@ -122,7 +116,8 @@ def merge(paths: list[str]) -> dict:
     parts = [(p, json.loads(Path(p).read_text())) for p in paths]
     first_path, first = parts[0]
     keys = ("frames", "settings", "withheld_fraction")
-    rows, seen = [], {}
+    rows: list[dict] = []
+    seen: dict[tuple, str] = {}
     for p, rep in parts:
         for k in keys:
             if rep["settings"][k] != first["settings"][k]:

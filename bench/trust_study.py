@@ -114,6 +114,17 @@ def training_data(seed: int, model, sim):
     return val.withhold(model, sim.Y, WITHHELD_FRACTION, seed=10_000 + seed)
 
 
+def timed_smooth(model, Y, priors) -> tuple:
+    """``(result, seconds, warnings)`` of the default smoother; ``warnings`` as
+    ``"Category: message"`` strings (every one recorded, none shown)."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        t0 = time.perf_counter()
+        res = mg.smooth(model, Y, priors)
+        seconds = time.perf_counter() - t0
+    return res, seconds, [f"{w.category.__name__}: {w.message}" for w in caught]
+
+
 def run_trial(seed: int, setting: str, n_frames: int, noise: float | None = None,
               calibrated: bool = False) -> dict:
     """One seed, one setting: the filter and the default smoother on 90% of the samples."""
@@ -127,12 +138,7 @@ def run_trial(seed: int, setting: str, n_frames: int, noise: float | None = None
     t0 = time.perf_counter()
     f = mg.gauss_newton_filter(m, Y_train, priors)
     row["filter_seconds"] = time.perf_counter() - t0
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        t0 = time.perf_counter()
-        res = mg.smooth(m, Y_train, priors)
-        row["smoother_seconds"] = time.perf_counter() - t0
-    row["warnings"] = [f"{w.category.__name__}: {w.message}" for w in caught]
+    res, row["smoother_seconds"], row["warnings"] = timed_smooth(m, Y_train, priors)
     row.update(converged=bool(res.converged), iterations=len(res.history),
                stop_reason=_stop_reason(res.info), smoother_objective=float(res.objective),
                filter_objective=_filter_objective(res, f),
