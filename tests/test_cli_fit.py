@@ -79,6 +79,7 @@ def test_fit_upper_limb_c3d_lists_ignored_labels(data_dir, tmp_path):
     for b in box:
         assert b in line
     assert (tmp_path / "arm" / "markers_analogs.mot").is_file()
+    assert "NOT converged" not in p.stdout and "converged" in p.stdout  # the line search's watchdog
 
 
 def test_compare_prints_filter_vs_smoother(data_dir, tmp_path):

@@ -170,3 +170,35 @@ def test_an_answer_the_last_unwrapping_moved_is_not_converged(monkeypatch):
     assert res.stop_reason == S.STOP_UNWRAPPED and not res.converged
     assert len(calls) == 1 + S.UNWRAP_ROUNDS  # before the first descent, after each
     assert any("2π" in str(w.message) and "did not converge" in str(w.message) for w in caught)
+
+
+def test_the_nonmonotone_search_does_not_cycle_on_a_real_c3d_trial(data_dir):
+    """The watchdog of the nonmonotone line search (docs/method.md, 'Nonmonotone line search').
+    On the upper-limb C3D trial (``fit wu.osim markers_analogs.c3d``: 580 frames, 72 marker
+    offsets estimated) the search without it cycled with period 3 (two full steps raising ``F``,
+    one quarter step lowering it), every rise allowed by the earlier rises in its window: 100
+    iterations without converging, the lowest ``F`` (7854.1) reached at iteration 3 and never
+    lowered again (measured). With it the smoother goes back to its lowest iterate, converges
+    within the cap, and ends within ``rel_tol`` of the plain monotone search's answer."""
+    from mocap_graph.fit import fit
+
+    u = data_dir / "upper_limb"
+    runs = {}
+    for name, nonmonotone in (("default", 5), ("monotone", 1)):
+        hist: list = []
+        cfg = mg.SmootherConfig(nonmonotone=nonmonotone, callback=hist.append)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", MocapGraphWarning)
+            res = fit(u / "wu.osim", u / "markers_analogs.c3d", config=cfg)
+        runs[name] = (res.smoother, hist)
+    s, hist = runs["default"]
+    mono, mono_hist = runs["monotone"]
+    cap, rel_tol = mg.SmootherConfig().max_iter, mg.SmootherConfig().rel_tol
+    assert s.converged and s.stop_reason == S.STOP_REL_TOL and len(s.history) < cap
+    assert any(r.restored for r in hist) and not any(r.restored for r in mono_hist)
+    # after a restore the next iterate continues from the lowest one, not from the rise
+    k = next(i for i, r in enumerate(hist) if r.restored)
+    assert hist[k].objective > min(r.objective for r in hist[:k])
+    assert mono.converged
+    assert s.objective <= mono.objective + rel_tol * abs(mono.objective)
+    assert s.objective == min(r.objective for r in hist)

@@ -175,7 +175,11 @@ class SmootherConfig:
     hand recording the iterations past 1e-6 move states by ~0.01 mm, 1% of their standard
     error); ``max_halvings`` (30) line-search halvings; ``nonmonotone`` (5): a step is accepted
     when ``F`` is at most the largest of the last ``nonmonotone`` accepted objectives (1: the
-    plain monotone line search); the answer is the lowest iterate. ``frame_damping`` (True): a
+    plain monotone line search); the answer is the lowest iterate; when ``2 * nonmonotone``
+    accepted iterations in a row lower the lowest ``F`` by less than a tenth of their model
+    decrease, the iterations go back to the lowest iterate and search monotonically from there
+    (a watchdog: the nonmonotone search can cycle, as on a 580-frame upper-limb C3D trial, 100
+    iterations without converging; ``IterationRecord.restored``). ``frame_damping`` (True): a
     Levenberg-Marquardt trust region per frame, for the frames whose share of ``F`` the
     Gauss-Newton model mispredicts (:mod:`.trust_region`; at ratio 1 on the five-finger hand,
     where a few frames cut every step, convergence within the cap instead of after hundreds of
@@ -279,8 +283,10 @@ class SmootherConfig:
 @dataclass(frozen=True)
 class IterationRecord:
     """One Gauss-Newton iteration: objective after it, accepted step scale, largest state
-    change, wall-clock seconds since the solve started, and how many frames had a trust region
-    (:mod:`.trust_region`)."""
+    change, wall-clock seconds since the solve started, how many frames had a trust region
+    (:mod:`.trust_region`), and ``restored``: this step left ``F`` above the lowest iterate for
+    the ``nonmonotone``-th accepted step in a row, so the next iteration starts again from the
+    lowest iterate with a monotone search (the nonmonotone search's watchdog)."""
 
     iteration: int
     objective: float
@@ -288,6 +294,7 @@ class IterationRecord:
     max_change: float
     seconds: float
     damped_frames: int = 0
+    restored: bool = False
 
 
 @dataclass(frozen=True, eq=False)
@@ -1416,6 +1423,15 @@ def model_decrease(chains: list[ConditionalChain | None], Rw: np.ndarray, dw: np
     return 0.5 * d2
 
 
+#: the nonmonotone search's watchdog (Chamberlain, Powell, Lemarechal and Pedersen 1982): when
+#: ``WATCHDOG_WINDOWS * nonmonotone`` accepted iterations in a row have not lowered the lowest
+#: ``F`` by at least ``WATCHDOG_PROGRESS`` times the model decrease of the step, the iterations
+#: go back to the lowest iterate and the search there is monotone (docs/method.md,
+#: 'Nonmonotone line search')
+WATCHDOG_WINDOWS = 2
+WATCHDOG_PROGRESS = 0.1
+
+
 def _gauss_newton(problem: GraphProblem, cfg: SmootherConfig, Xp, w):
     """Gauss-Newton with a trust region per frame and a (non)monotone backtracking line search on
     ``F``; returns (Xp, w, F, history, stop reason) of the lowest iterate.
@@ -1425,7 +1441,11 @@ def _gauss_newton(problem: GraphProblem, cfg: SmootherConfig, Xp, w):
     step mispredicts its share of ``F``. A step ``s δ`` (s = 1, ½, ¼, …) is accepted when ``F``
     is at most the largest of the last ``cfg.nonmonotone`` accepted objectives (1: the plain
     monotone search; Grippo, Lampariello and Lucidi 1986) — while frames are damped, at most the
-    current ``F`` (the gain ratios compare with it). Converged when the model decrease of the
+    current ``F`` (the gain ratios compare with it). The watchdog: with ``best`` the lowest ``F``
+    so far and ``pred`` the model decrease of the step, a step makes progress when
+    ``F_new < best - WATCHDOG_PROGRESS · pred``; after ``WATCHDOG_WINDOWS · nonmonotone``
+    accepted steps in a row without progress the iterate goes back to the lowest one and the
+    window restarts there (so the next step is monotone). Converged when the model decrease of the
     full step (:func:`model_decrease`) is at most ``rel_tol · max(1, |F|)`` and the full step
     changes ``F`` by no more than that; with frames damped, also no step along the undamped
     Gauss-Newton direction may lower ``F`` by more than that (such a step is taken and the
@@ -1434,6 +1454,7 @@ def _gauss_newton(problem: GraphProblem, cfg: SmootherConfig, Xp, w):
     F = problem.objective(Xp, w)
     best_F, best_X, best_w = F, Xp, w
     recent = [F]
+    since_best = 0  # accepted iterations since the lowest F was last lowered (the watchdog)
     history: list[IterationRecord] = []
     lam = [np.zeros(X.shape[0]) for X in Xp] if cfg.frame_damping and problem.nPa else None
     stop = STOP_REL_TOL if cfg.max_iter == 0 else STOP_MAX_ITER
@@ -1473,16 +1494,29 @@ def _gauss_newton(problem: GraphProblem, cfg: SmootherConfig, Xp, w):
             F_old = F
             Xp, w, F = Xn, wn, Fn
             recent.append(F)
+            if F < best_F - WATCHDOG_PROGRESS * pred:
+                since_best = 0
+            else:
+                since_best += 1
             if F < best_F:
                 best_F, best_X, best_w = F, Xp, w
             n_damped = int(sum(np.count_nonzero(L) for L in lam)) if damped and lam is not None else 0
-            rec = IterationRecord(it, F, s, change, time.perf_counter() - t1, n_damped)
+            rec = IterationRecord(it, F, s, change, time.perf_counter() - t1, n_damped,
+                                  restored=cfg.nonmonotone > 1 and since_best >= WATCHDOG_WINDOWS * cfg.nonmonotone)
             history.append(rec)
             if cfg.verbose:
                 print(f"  smoother iteration {it:3d}: objective {F:.10g}  step {s:.3g}  model decrease {pred:.3g}  "
-                      f"max change {change:.3g}  damped frames {n_damped}  {rec.seconds:.2f} s", file=sys.stderr)
+                      f"max change {change:.3g}  damped frames {n_damped}  {rec.seconds:.2f} s"
+                      + ("  (back to the lowest iterate)" if rec.restored else ""), file=sys.stderr)
             if callable(cfg.callback):
                 cfg.callback(rec)
+            if rec.restored:
+                # the watchdog: the steps that raised F have not led far enough below the lowest
+                # iterate for two windows of the search: a cycle, not a curved valley; go back
+                # there and search monotonically
+                Xp, w, F = best_X, best_w, best_F
+                recent, since_best = [F], 0
+                continue
             # converged only when the model's full step gains nothing and does not hurt either:
             # a small decrease of F after a cut step, or in a stretch where the iterations slow
             # down, says nothing about the distance to the optimum (docs/method.md, 'Convergence')
@@ -1503,6 +1537,7 @@ def _gauss_newton(problem: GraphProblem, cfg: SmootherConfig, Xp, w):
             break
         Xp, w, F = Xn, wn, Fn
         recent.append(F)
+        since_best = 0 if F < best_F - WATCHDOG_PROGRESS * pred else since_best + 1
         if F < best_F:
             best_F, best_X, best_w = F, Xp, w
         history.append(IterationRecord(it, F, s, 0.0, time.perf_counter() - t1, 0))
