@@ -147,6 +147,12 @@ HEADER = (f"{'seed':>4} {'setting':>8} {'filter':>7} {'kfilter':>7} {'ksmooth':>
           f"{'k/f':>6} {'t/f':>6} {'kmed':>6} {'kp99':>6} {'iters':>5}   (RMS mm; ratios over the estimating filter)")
 
 
+def _write(report: dict, out: str) -> None:
+    Path(out).parent.mkdir(parents=True, exist_ok=True)
+    Path(out).write_text(json.dumps(report, indent=1, default=float))
+    print(f"wrote {out}")
+
+
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--trials", type=int, default=30)
@@ -166,9 +172,7 @@ def main(argv=None) -> dict:
             print(format_row(r))
         for line in report["summary"]:
             print(json.dumps(line))
-        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.out).write_text(json.dumps(report, indent=1, default=float))
-        print(f"wrote {args.out}")
+        _write(report, args.out)
         return report
     settings = tuple(s.strip() for s in args.settings.split(",") if s.strip())
     for s in settings:
@@ -190,9 +194,7 @@ def main(argv=None) -> dict:
     report = dict(settings=dict(trials=args.trials, first_seed=args.first_seed, frames=args.frames,
                                 settings=list(settings), withheld_fraction=WITHHELD_FRACTION),
                   machine=machine(), rows=rows, summary=lines, total_seconds=time.perf_counter() - t0)
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(report, indent=1, default=float))
-    print(f"wrote {args.out} ({report['total_seconds']:.0f} s)")
+    _write(report, args.out)
     return report
 
 

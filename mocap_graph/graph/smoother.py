@@ -284,9 +284,10 @@ class SmootherConfig:
 class IterationRecord:
     """One Gauss-Newton iteration: objective after it, accepted step scale, largest state
     change, wall-clock seconds since the solve started, how many frames had a trust region
-    (:mod:`.trust_region`), and ``restored``: this step left ``F`` above the lowest iterate for
-    the ``nonmonotone``-th accepted step in a row, so the next iteration starts again from the
-    lowest iterate with a monotone search (the nonmonotone search's watchdog)."""
+    (:mod:`.trust_region`), and ``restored``: this step was the ``2 * nonmonotone``-th accepted
+    step in a row that did not lower the lowest ``F`` by a tenth of its model decrease, so the
+    next iteration starts again from the lowest iterate with a monotone search (the
+    nonmonotone search's watchdog)."""
 
     iteration: int
     objective: float
@@ -1454,7 +1455,7 @@ def _gauss_newton(problem: GraphProblem, cfg: SmootherConfig, Xp, w):
     F = problem.objective(Xp, w)
     best_F, best_X, best_w = F, Xp, w
     recent = [F]
-    since_best = 0  # accepted iterations since the lowest F was last lowered (the watchdog)
+    since_best = 0  # accepted steps in a row without progress on the lowest F (the watchdog)
     history: list[IterationRecord] = []
     lam = [np.zeros(X.shape[0]) for X in Xp] if cfg.frame_damping and problem.nPa else None
     stop = STOP_REL_TOL if cfg.max_iter == 0 else STOP_MAX_ITER
@@ -1494,10 +1495,7 @@ def _gauss_newton(problem: GraphProblem, cfg: SmootherConfig, Xp, w):
             F_old = F
             Xp, w, F = Xn, wn, Fn
             recent.append(F)
-            if F < best_F - WATCHDOG_PROGRESS * pred:
-                since_best = 0
-            else:
-                since_best += 1
+            since_best = 0 if F < best_F - WATCHDOG_PROGRESS * pred else since_best + 1
             if F < best_F:
                 best_F, best_X, best_w = F, Xp, w
             n_damped = int(sum(np.count_nonzero(L) for L in lam)) if damped and lam is not None else 0
